@@ -1,0 +1,33 @@
+# otm — run `make help` for the targets.
+PYTHON ?= python3
+VENV   ?= .venv
+TORCH  ?= torch==2.13.0
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+
+.DEFAULT_GOAL := help
+.PHONY: help install train test accuracy clean
+
+help:  ## list the targets
+	@grep -E '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*## "}; {printf "  make %-12s %s\n", $$1, $$2}'
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q "$(TORCH)"
+	$(BIN)/python -m pip install -q -e ".[dev]"
+	touch $(STAMP)
+
+install: $(STAMP)  ## create .venv and install otm (CPU torch pinned; override: make install TORCH=torch)
+
+train: $(STAMP)  ## the default run: OT on the circle, paper case (1), ~2 minutes on 2 cores
+	$(BIN)/otm train $(ARGS)
+
+test: $(STAMP)  ## run the test suite
+	$(BIN)/python -m pytest
+
+accuracy: $(STAMP)  ## the README's accuracy table: 4 paper transport cases x 3 seeds
+	$(BIN)/python scripts/accuracy.py $(ARGS)
+
+clean:  ## remove caches (keeps .venv and outputs/)
+	rm -rf .pytest_cache .hypothesis **/__pycache__

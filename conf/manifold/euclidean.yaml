@@ -1,0 +1,3 @@
+# Euclidean R^dim (Brenier's theorem: the reference case).
+name: euclidean
+dim: 1

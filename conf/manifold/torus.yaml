@@ -1,0 +1,3 @@
+# Flat torus T^dim = product of dim circles.
+name: torus
+dim: 2

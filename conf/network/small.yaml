@@ -1,0 +1,4 @@
+# The paper's smaller variant: one residual block of width 32.
+width: 32
+blocks: 1
+activation: celu

@@ -1,0 +1,11 @@
+# otm's recipe: the paper's Adam settings with the learning rate decayed and weights averaged.
+name: adam
+lr: 1.0e-3
+lr_final: 1.0e-5
+schedule: cosine      # constant | cosine | exponential
+betas: [0.9, 0.999]
+batch_size: 64
+inner_steps: 10       # U-steps per phi-step
+iterations: 5000      # outer (phi) iterations
+ema_decay: 0.0        # weight averaging of phi and U for evaluation; 0 disables
+log_every: 50

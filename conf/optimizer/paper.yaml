@@ -1,0 +1,11 @@
+# The paper's plain recipe: constant learning rate 1e-3, no averaging.
+name: adam
+lr: 1.0e-3
+lr_final: 1.0e-3
+schedule: constant
+betas: [0.9, 0.999]
+batch_size: 64
+inner_steps: 10
+iterations: 5000
+ema_decay: 0.0
+log_every: 50

@@ -1,0 +1,34 @@
+# otm train: learn the OT map between two distributions on a manifold (eq. max-min-OT).
+defaults:
+  - manifold: s1
+  - distribution: ${manifold}     # the paper's case for the chosen manifold
+  - network: residual
+  - optimizer: adam
+  - _self_
+  - override hydra/help: otm
+
+seed: 0
+device: cpu            # auto | cpu | cuda
+threads: 1             # torch CPU threads; 1 is fastest for width-32 networks (0: torch default)
+resume: null           # a run folder to continue: otm train resume=outputs/2026-12-14/10-00-00
+checkpoint_every: 500  # outer iterations between checkpoints (0: only at the end)
+
+data:
+  n_train: 10000       # training samples drawn from each of P and Q
+
+eval:
+  n: 2000              # fresh samples for the energy distances and costs
+  n_exact: 2000        # sample size of the exact LP reference (manifolds without a fast solver)
+  n_reference: 1000000 # sample size for a manifold's fast exact solver (S1: circle quantiles)
+  floor_repeats: 5     # independent pairs averaged for each noise floor
+  trajectory_steps: 21
+
+hydra:
+  job:
+    name: train
+    chdir: false
+  run:
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    subdir: ${hydra.job.num}

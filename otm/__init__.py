@@ -1,0 +1,3 @@
+"""otm: optimal transport maps and nonlinear filters on Riemannian manifolds."""
+
+__version__ = "0.1.0"

@@ -1,0 +1,3 @@
+from otm.cli import main
+
+main()

@@ -1,0 +1,110 @@
+"""The `otm` command: `otm train ...` and `otm filter ...`, each a Hydra application."""
+
+from __future__ import annotations
+
+import logging
+import sys
+from pathlib import Path
+
+CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
+_DESCRIPTIONS = {
+    "train": "learn an optimal transport map between two distributions (eq. max-min-OT)",
+    "filter": "sample posteriors with conditional transport maps (eq. max-min-OT-FPF)",
+}
+#: commands whose top-level config exists in conf/
+COMMANDS = {k: v for k, v in _DESCRIPTIONS.items() if (CONF_DIR / f"{k}.yaml").is_file()}
+EXIT_USAGE = 2
+
+log = logging.getLogger("otm")
+
+
+def _groups() -> str:
+    lines = []
+    for group in sorted(p for p in CONF_DIR.iterdir() if p.is_dir() and p.name not in ("hydra",)):
+        opts = sorted(f.stem for f in group.glob("*.yaml"))
+        lines.append(f"  {group.name:<13} {', '.join(opts)}")
+    return "\n".join(lines)
+
+
+def usage() -> str:
+    cmds = "\n".join(f"  {k:<8} {v}" for k, v in COMMANDS.items())
+    return (f"usage: otm <command> [group=option ...] [key=value ...] [-m] [--cfg job] [--help]\n\n"
+            f"commands:\n{cmds}\n\nconfig groups (in {CONF_DIR}):\n{_groups()}\n\n"
+            f"`otm <command> --help` shows the composed config; `otm train --cfg job` prints it.\n")
+
+
+def _fail(msg: str) -> None:
+    sys.stderr.write(f"otm: error: {msg}\n")
+    sys.exit(EXIT_USAGE)
+
+
+def _resume_overrides(args: list[str]) -> list[str]:
+    """Turn `resume=DIR` into DIR's original overrides, run in DIR itself."""
+    resume = [a for a in args if a.startswith("resume=")]
+    if not resume:
+        return args
+    run_dir = Path(resume[-1].split("=", 1)[1]).expanduser()
+    overrides_file = run_dir / ".hydra" / "overrides.yaml"
+    if not overrides_file.is_file():
+        _fail(f"resume={run_dir}: not a run folder (no .hydra/overrides.yaml)")
+    if not (run_dir / "checkpoint.pt").is_file():
+        _fail(f"resume={run_dir}: no checkpoint.pt to resume from")
+    from omegaconf import OmegaConf
+
+    previous = [o for o in OmegaConf.load(overrides_file) if not str(o).startswith(("resume=", "hydra.run.dir="))]
+    rest = [a for a in args if not a.startswith("resume=")]
+    return [*previous, *rest, f"resume={run_dir.resolve()}", f"hydra.run.dir={run_dir.resolve()}"]
+
+
+def _task(command: str):
+    def task(cfg) -> float | None:
+        from hydra.core.hydra_config import HydraConfig
+
+        from otm.config import ConfigError
+        from otm.transport.checkpoint import CheckpointError
+        from otm.transport.trainer import NumericalFault, TrainingInterrupted
+
+        out_dir = Path(HydraConfig.get().runtime.output_dir)
+        try:
+            if command == "train":
+                from otm.transport.run import run_training
+
+                numbers = run_training(cfg, out_dir)
+                return numbers.get("ed_forward_ratio")
+            from otm.filtering.run import run_filter
+
+            numbers = run_filter(cfg, out_dir)
+            return numbers.get("key_metric")
+        except (ConfigError, CheckpointError) as e:
+            log.error("%s", e)
+            sys.stderr.write(f"otm: error: {e}\n")
+            sys.exit(EXIT_USAGE)
+        except TrainingInterrupted as e:
+            log.warning("%s; checkpoint saved. Resume with: otm %s resume=%s", e, command, out_dir)
+            sys.exit(128 + e.signum)
+        except NumericalFault as e:
+            log.error("%s; the last good checkpoint is kept in %s", e, out_dir)
+            sys.exit(1)
+
+    return task
+
+
+def main(argv: list[str] | None = None) -> None:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        sys.stdout.write(usage())
+        return
+    command, args = argv[0], argv[1:]
+    if command not in COMMANDS:
+        _fail(f"unknown command {command!r}; commands: {', '.join(COMMANDS)}\n\n{usage()}")
+    if not CONF_DIR.is_dir():
+        _fail(f"config folder {CONF_DIR} not found (install with `pip install -e .` from the repository)")
+    args = _resume_overrides(args)
+    import hydra
+
+    sys.argv = [f"otm-{command}", *args]
+    hydra.main(config_path=str(CONF_DIR), config_name=command, version_base="1.3")(_task(command))()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,118 @@
+"""Validation of composed configs: a bad value fails at start-up naming key, value and what is allowed."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+from otm.manifolds import REGISTRY as MANIFOLDS
+from otm.networks import ACTIVATIONS
+from otm.transport.trainer import OptimizerSettings
+
+
+class ConfigError(ValueError):
+    """A user error in the config: one line naming the key, the value and what is allowed."""
+
+
+def require(ok: bool, key: str, value: Any, allowed: str) -> None:
+    """Raise ConfigError('key=value: allowed') unless ok."""
+    if not ok:
+        raise ConfigError(f"{key}={value!r}: {allowed}")
+
+
+def _int(cfg: Mapping, key: str, prefix: str, minimum: int | None = None) -> int:
+    v = cfg.get(key)
+    require(isinstance(v, int) and not isinstance(v, bool), f"{prefix}{key}", v, "must be an integer")
+    if minimum is not None:
+        require(v >= minimum, f"{prefix}{key}", v, f"must be >= {minimum}")
+    return v
+
+
+def _float(cfg: Mapping, key: str, prefix: str, positive: bool = False) -> float:
+    v = cfg.get(key)
+    require(isinstance(v, (int, float)) and not isinstance(v, bool), f"{prefix}{key}", v, "must be a number")
+    if positive:
+        require(v > 0, f"{prefix}{key}", v, "must be > 0")
+    return float(v)
+
+
+@dataclass
+class NetworkSettings:
+    width: int = 32
+    blocks: int = 2
+    activation: str = "celu"
+
+
+@dataclass
+class EvalSettings:
+    n: int = 2000
+    n_exact: int = 2000
+    n_reference: int = 1_000_000
+    floor_repeats: int = 5
+    trajectory_steps: int = 21
+
+
+def to_container(cfg) -> dict:
+    if isinstance(cfg, DictConfig):
+        return OmegaConf.to_container(cfg, resolve=True)
+    return dict(cfg)
+
+
+def parse_optimizer(cfg: Mapping, prefix: str = "optimizer.") -> OptimizerSettings:
+    """Typed optimizer settings from the optimizer group."""
+    known = {f.name for f in fields(OptimizerSettings)}
+    for k in cfg:
+        require(k in known, f"{prefix}{k}", cfg[k], f"unknown key, allowed: {', '.join(sorted(known))}")
+    require(cfg.get("name", "adam") == "adam", f"{prefix}name", cfg.get("name"), "allowed: adam")
+    lr = _float(cfg, "lr", prefix, positive=True)
+    lr_final = _float(cfg, "lr_final", prefix, positive=True)
+    sched = cfg.get("schedule")
+    require(sched in ("constant", "cosine", "exponential"), f"{prefix}schedule", sched,
+            "allowed: constant, cosine, exponential")
+    betas = cfg.get("betas")
+    require(isinstance(betas, (list, tuple)) and len(betas) == 2 and all(0 <= b < 1 for b in betas),
+            f"{prefix}betas", betas, "two numbers in [0, 1)")
+    ema = _float(cfg, "ema_decay", prefix)
+    require(0 <= ema < 1, f"{prefix}ema_decay", ema, "must be in [0, 1) (0 disables averaging)")
+    return OptimizerSettings(
+        name="adam", lr=lr, lr_final=lr_final, schedule=sched, betas=tuple(betas),
+        batch_size=_int(cfg, "batch_size", prefix, 1), inner_steps=_int(cfg, "inner_steps", prefix, 1),
+        iterations=_int(cfg, "iterations", prefix, 1), ema_decay=ema,
+        log_every=_int(cfg, "log_every", prefix, 1))
+
+
+def parse_network(cfg: Mapping, prefix: str = "network.") -> NetworkSettings:
+    act = cfg.get("activation")
+    require(act in ACTIVATIONS, f"{prefix}activation", act, f"allowed: {', '.join(ACTIVATIONS)}")
+    return NetworkSettings(width=_int(cfg, "width", prefix, 1), blocks=_int(cfg, "blocks", prefix, 0),
+                           activation=act)
+
+
+def parse_eval(cfg: Mapping, prefix: str = "eval.") -> EvalSettings:
+    return EvalSettings(n=_int(cfg, "n", prefix, 2), n_exact=_int(cfg, "n_exact", prefix, 2),
+                        n_reference=_int(cfg, "n_reference", prefix, 2),
+                        floor_repeats=_int(cfg, "floor_repeats", prefix, 1),
+                        trajectory_steps=_int(cfg, "trajectory_steps", prefix, 2))
+
+
+def parse_manifold(cfg: Mapping) -> tuple[str, dict]:
+    name = cfg.get("name")
+    require(name in MANIFOLDS, "manifold.name", name, f"allowed: {', '.join(MANIFOLDS)}")
+    params = {k: v for k, v in cfg.items() if k != "name"}
+    for k, v in params.items():
+        _int(params, k, "manifold.", 1)
+    return name, params
+
+
+def parse_device(value: Any) -> str:
+    require(value in ("auto", "cpu", "cuda"), "device", value, "allowed: auto, cpu, cuda")
+    import torch
+
+    if value == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if value == "cuda":
+        require(torch.cuda.is_available(), "device", value, "no CUDA device is available here; use device=cpu or auto")
+    return value

@@ -1,0 +1,1 @@
+"""Filtering with conditional transport maps (eq. max-min-OT-FPF)."""

@@ -1,0 +1,125 @@
+"""The one interface every manifold implements.
+
+Points are tensors in the manifold's *native* representation (``point_shape``
+trailing dims: angles ``()`` on S1, ``(3,)`` on SE(2), ``(3, 3)`` on SO(3)).
+Tangent vectors are always flat coordinates of shape ``(..., tangent_dim)``:
+the Lie-algebra coordinates on groups, so networks can output them directly.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import Callable
+
+import torch
+
+
+class Manifold(ABC):
+    """A Riemannian manifold with exp, geodesic distance and an embedding."""
+
+    #: short name used in configs and checkpoints
+    name: str = "manifold"
+    #: trailing shape of one point in native representation
+    point_shape: tuple[int, ...] = ()
+    #: which renderer in :mod:`otm.plots` draws this manifold ("generic" if none)
+    renderer: str = "generic"
+
+    @property
+    @abstractmethod
+    def tangent_dim(self) -> int:
+        """Dimension of the tangent space (length of a tangent coordinate vector)."""
+
+    @property
+    @abstractmethod
+    def embed_dim(self) -> int:
+        """Length of :meth:`embed` output."""
+
+    @abstractmethod
+    def embed(self, z: torch.Tensor) -> torch.Tensor:
+        """Smooth injective map to R^embed_dim used as the networks' input layer."""
+
+    @abstractmethod
+    def exp(self, z: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+        """Riemannian exponential exp_z(v), v in tangent (Lie-algebra) coordinates."""
+
+    @abstractmethod
+    def log(self, z: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+        """Tangent coordinates v of the minimising geodesic with exp_z(v) = w."""
+
+    @abstractmethod
+    def sq_dist(self, z: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+        """Squared geodesic distance d(z, w)^2, differentiable with finite gradients."""
+
+    @abstractmethod
+    def metric_diag(self) -> torch.Tensor:
+        """Diagonal of the metric tensor in tangent coordinates: |v|_g^2 = sum g_i v_i^2."""
+
+    @abstractmethod
+    def origin(self) -> torch.Tensor:
+        """A base point (the identity on groups), shape ``point_shape``."""
+
+    @abstractmethod
+    def random_uniform(self, n: int, generator: torch.Generator | None = None,
+                       low: float = -1.0, high: float = 1.0) -> torch.Tensor:
+        """n uniform (Haar) samples; Euclidean factors are uniform on [low, high]."""
+
+    # ---- derived operations, shared by all manifolds -------------------------------
+
+    def dist(self, z: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+        """Geodesic distance d(z, w)."""
+        return self.sq_dist(z, w).clamp_min(0.0).sqrt()
+
+    def sq_norm(self, v: torch.Tensor) -> torch.Tensor:
+        """Squared Riemannian norm of tangent coordinates v."""
+        g = self.metric_diag().to(v)
+        return (g * v * v).sum(-1)
+
+    def point(self, coords) -> torch.Tensor:
+        """Point exp_origin(coords) from a list of tangent coordinates (config-friendly)."""
+        c = torch.as_tensor(coords, dtype=torch.get_default_dtype()).reshape(self.tangent_dim)
+        return self.exp(self.origin(), c)
+
+    def riemannian_grad(self, f: Callable[[torch.Tensor], torch.Tensor], z: torch.Tensor,
+                        create_graph: bool = False) -> torch.Tensor:
+        """Riemannian gradient of a scalar field f at points z, in tangent coordinates.
+
+        Differentiates v -> f(exp_z(v)) at v = 0, then raises the index with the
+        inverse metric (on SO(3) the metric is 2*I, so the gradient is half the
+        coordinate derivative).
+        """
+        with torch.enable_grad():
+            v = torch.zeros(*z.shape[: z.dim() - len(self.point_shape)], self.tangent_dim,
+                            dtype=z.dtype, device=z.device, requires_grad=True)
+            out = f(self.exp(z.detach() if not create_graph else z, v)).sum()
+            (g,) = torch.autograd.grad(out, v, create_graph=create_graph)
+        return g / self.metric_diag().to(g)
+
+    def geodesic(self, z: torch.Tensor, v: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """Points exp_z(t v) for times t of shape (k,): returns (k, *z.shape)."""
+        k = t.shape[0]
+        zk = z.unsqueeze(0).expand(k, *z.shape)
+        return self.exp(zk, t.reshape(k, *([1] * v.dim())).to(v) * v.unsqueeze(0))
+
+    def wrap(self, z: torch.Tensor) -> torch.Tensor:
+        """Canonical representative of a point (angles into [0, 2pi), etc.)."""
+        return z
+
+    def validate_points(self, z: torch.Tensor, atol: float = 1e-4) -> str | None:
+        """None if z holds valid points, else a short reason."""
+        if tuple(z.shape[1:]) != tuple(self.point_shape):
+            return f"expected points of shape (n, {', '.join(map(str, self.point_shape))}), got {tuple(z.shape)}"
+        if not torch.isfinite(z).all():
+            return "non-finite values"
+        return None
+
+    def exact_transport(self, source: torch.Tensor, target: torch.Tensor):
+        """Exact OT between large samples when this manifold has a fast solver.
+
+        Returns ``(cost, map_fn)`` with ``map_fn`` the optimal map from source
+        points, or None where no exact solver exists (then the metrics fall back to
+        the discrete LP on a subsample).
+        """
+        return None
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}()"

@@ -1,0 +1,52 @@
+"""Euclidean space R^n: exp_z(v) = z + v, the reference case of Brenier's theorem."""
+
+from __future__ import annotations
+
+import torch
+
+from otm.manifolds.base import Manifold
+
+
+class Euclidean(Manifold):
+    """R^n with the standard metric."""
+
+    name = "euclidean"
+    renderer = "generic"
+
+    def __init__(self, dim: int = 1):
+        if dim < 1:
+            raise ValueError(f"Euclidean dimension must be >= 1, got {dim}")
+        self.dim = int(dim)
+        self.point_shape = (self.dim,)
+
+    @property
+    def tangent_dim(self):
+        return self.dim
+
+    @property
+    def embed_dim(self):
+        return self.dim
+
+    def embed(self, z):
+        return z
+
+    def exp(self, z, v):
+        return z + v
+
+    def log(self, z, w):
+        return w - z
+
+    def sq_dist(self, z, w):
+        return (z - w).square().sum(-1)
+
+    def metric_diag(self):
+        return torch.ones(self.dim)
+
+    def origin(self):
+        return torch.zeros(self.dim)
+
+    def random_uniform(self, n, generator=None, low=-1.0, high=1.0):
+        return low + (high - low) * torch.rand(n, self.dim, generator=generator)
+
+    def __repr__(self):
+        return f"Euclidean(dim={self.dim})"

@@ -1,0 +1,62 @@
+"""The flat torus T^n = S1 x ... x S1, points as n angles in [0, 2pi)."""
+
+from __future__ import annotations
+
+import torch
+
+from otm.manifolds.base import Manifold
+from otm.manifolds.circle import TWO_PI, angle_diff, wrap_angle
+
+
+class Torus(Manifold):
+    """Product of n circles with the flat product metric."""
+
+    name = "torus"
+    renderer = "generic"
+
+    def __init__(self, dim: int = 2):
+        if dim < 1:
+            raise ValueError(f"torus dimension must be >= 1, got {dim}")
+        self.dim = int(dim)
+        self.point_shape = (self.dim,)
+
+    @property
+    def tangent_dim(self):
+        return self.dim
+
+    @property
+    def embed_dim(self):
+        return 2 * self.dim
+
+    def embed(self, z):
+        return torch.cat([torch.cos(z), torch.sin(z)], dim=-1)
+
+    def exp(self, z, v):
+        return wrap_angle(z + v)
+
+    def log(self, z, w):
+        return angle_diff(w, z)
+
+    def sq_dist(self, z, w):
+        return angle_diff(z, w).square().sum(-1)
+
+    def metric_diag(self):
+        return torch.ones(self.dim)
+
+    def origin(self):
+        return torch.zeros(self.dim)
+
+    def random_uniform(self, n, generator=None, low=-1.0, high=1.0):
+        return TWO_PI * torch.rand(n, self.dim, generator=generator)
+
+    def wrap(self, z):
+        return wrap_angle(z)
+
+    def validate_points(self, z, atol=1e-4):
+        reason = super().validate_points(z, atol)
+        if reason is None and ((z < -atol) | (z > TWO_PI + atol)).any():
+            return "angles outside [0, 2pi)"
+        return reason
+
+    def __repr__(self):
+        return f"Torus(dim={self.dim})"

@@ -1,0 +1,99 @@
+"""Sample-based metrics: energy distance, its noise floor, transport cost, map error.
+
+All pairwise sums are tiled (no n x n matrix is ever held) and accumulated in float64,
+on the device of the inputs.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import torch
+
+from otm.manifolds.circle import Circle
+
+# at most this many pairwise distances per tile (32 MiB of float64)
+_TILE = 1 << 22
+
+
+def _pair_sum(ex: torch.Tensor, ey: torch.Tensor, chunk: int, same: bool = False) -> float:
+    """sum_ij |ex_i - ey_j| over tiles; with same=True (ex is ey) only tiles j >= i, doubled."""
+    n, m = ex.shape[0], ey.shape[0]
+    rows = max(1, min(chunk, n))
+    cols = max(rows, _TILE // rows) if not same else rows
+    total = torch.zeros((), dtype=torch.float64, device=ex.device)
+    for i in range(0, n, rows):
+        a = ex[i:i + rows]
+        for j in range(i if same else 0, m, cols):
+            # explicit differences, not the |a|^2 + |b|^2 - 2ab expansion: that one loses
+            # ~1e-8 on near pairs, which biases the small energy distances we care about
+            d = torch.cdist(a, ey[j:j + cols], compute_mode="donot_use_mm_for_euclid_dist").sum()
+            total += d if (not same or j == i) else 2.0 * d
+    return float(total)
+
+
+def _circle_pair_sum(a: torch.Tensor, b: torch.Tensor) -> float:
+    """sum_ij |e^{i a_i} - e^{i b_j}| = sum_ij 2 |sin((a_i - b_j) / 2)| in O((n + m) log m).
+
+    For angles in [0, 2pi) with a >= b, sin((a - b)/2) >= 0 equals Im(e^{ia/2} e^{-ib/2}),
+    so with b sorted each a_i needs only prefix sums of e^{-ib/2} and e^{ib/2}.
+    """
+    a = torch.remainder(a.double(), 2 * math.pi)
+    b = torch.remainder(b.double(), 2 * math.pi).sort().values
+    k = torch.searchsorted(b, a, right=True)  # number of b_j <= a_i
+    zero = torch.zeros(1, dtype=torch.float64, device=b.device)
+    cb, sb = torch.cos(0.5 * b), torch.sin(0.5 * b)
+    pc, ps = torch.cat([zero, cb.cumsum(0)]), torch.cat([zero, sb.cumsum(0)])
+    ca, sa = torch.cos(0.5 * a), torch.sin(0.5 * a)
+    # b_j <= a_i: Im(e^{ia/2} sum e^{-ib/2}) = sa * sum cb - ca * sum sb
+    below = sa * pc[k] - ca * ps[k]
+    # b_j > a_i: Im(e^{ib/2} e^{-ia/2}) summed = ca * sum sb - sa * sum cb over the rest
+    above = ca * (ps[-1] - ps[k]) - sa * (pc[-1] - pc[k])
+    return float(2.0 * (below + above).sum())
+
+
+def energy_distance(manifold, x: torch.Tensor, y: torch.Tensor, chunk: int = 2048) -> float:
+    """V-statistic energy distance 2 E|X-Y| - E|X-X'| - E|Y-Y'| on the embedded points.
+
+    |.| is the Euclidean (chordal) distance between ``manifold.embed`` of the points,
+    which makes this a metric between distributions. On the circle an exact
+    O(n log n) formula replaces the O(n^2) tiled sums.
+    """
+    n, m = x.shape[0], y.shape[0]
+    if n == 0 or m == 0:
+        raise ValueError(f"energy_distance needs non-empty samples, got {n} and {m} points")
+    with torch.no_grad():
+        if isinstance(manifold, Circle) and type(manifold).embed is Circle.embed:
+            sxy, sxx, syy = _circle_pair_sum(x, y), _circle_pair_sum(x, x), _circle_pair_sum(y, y)
+        else:
+            ex = manifold.embed(x.double()).reshape(n, -1)
+            ey = manifold.embed(y.double()).reshape(m, -1)
+            sxy = _pair_sum(ex, ey, chunk)
+            sxx = _pair_sum(ex, ex, chunk, same=True)
+            syy = _pair_sum(ey, ey, chunk, same=True)
+    value = 2.0 * sxy / (n * m) - sxx / (n * n) - syy / (m * m)
+    return max(value, 0.0)  # it is >= 0 exactly; only round-off goes below
+
+
+def noise_floor(manifold, sample: Callable[[int], torch.Tensor], n: int, repeats: int = 5) -> float:
+    """Mean energy distance between two independent size-n draws of ``sample``.
+
+    For i.i.d. draws its expectation is exactly 2 E|X-X'| / n (the V-statistic's
+    diagonal), the level a perfect transport map would reach.
+    """
+    if repeats < 1:
+        raise ValueError(f"repeats must be >= 1, got {repeats}")
+    return sum(energy_distance(manifold, sample(n), sample(n)) for _ in range(repeats)) / repeats
+
+
+def transport_cost(manifold, x: torch.Tensor, y: torch.Tensor) -> float:
+    """Mean cost 0.5 d(x_i, y_i)^2 of the paired points (x_i mapped to y_i)."""
+    with torch.no_grad():
+        return float(0.5 * manifold.sq_dist(x.double(), y.double()).mean())
+
+
+def rms_geodesic_error(manifold, a: torch.Tensor, b: torch.Tensor) -> float:
+    """Root-mean-square geodesic distance between paired points."""
+    with torch.no_grad():
+        return float(manifold.sq_dist(a.double(), b.double()).clamp_min(0.0).mean().sqrt())

@@ -1,0 +1,50 @@
+"""The two networks of the max-min problem: a potential phi and a tangent vector field U.
+
+Both read a point through the manifold's embedding (the input layer) and, for
+conditional maps, the observation y concatenated to it.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from otm.manifolds import Manifold
+from otm.networks.mlp import ResidualMLP
+
+
+class _ManifoldNet(nn.Module):
+    def __init__(self, manifold: Manifold, out_dim: int, cond_dim: int = 0, width: int = 32,
+                 blocks: int = 2, activation: str = "celu"):
+        super().__init__()
+        self.manifold = manifold
+        self.cond_dim = int(cond_dim)
+        self.body = ResidualMLP(manifold.embed_dim + self.cond_dim, out_dim, width, blocks, activation)
+
+    def features(self, z: torch.Tensor, y: torch.Tensor | None) -> torch.Tensor:
+        x = self.manifold.embed(z)
+        if self.cond_dim:
+            if y is None:
+                raise ValueError("this network is conditional: pass the observation y")
+            x = torch.cat([x, y.reshape(x.shape[0], self.cond_dim).to(x)], dim=-1)
+        return x
+
+
+class Potential(_ManifoldNet):
+    """Scalar potential phi(z[, y])."""
+
+    def __init__(self, manifold: Manifold, cond_dim: int = 0, **kw):
+        super().__init__(manifold, 1, cond_dim, **kw)
+
+    def forward(self, z, y=None):
+        return self.body(self.features(z, y)).squeeze(-1)
+
+
+class VectorField(_ManifoldNet):
+    """Tangent field U(z[, y]) in Lie-algebra coordinates (R^tangent_dim)."""
+
+    def __init__(self, manifold: Manifold, cond_dim: int = 0, **kw):
+        super().__init__(manifold, manifold.tangent_dim, cond_dim, **kw)
+
+    def forward(self, z, y=None):
+        return self.body(self.features(z, y))

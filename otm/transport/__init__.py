@@ -1,0 +1,1 @@
+"""Learning OT maps: the max-min objective, the trainer, checkpoints and maps."""

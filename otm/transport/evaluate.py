@@ -1,0 +1,61 @@
+"""Evaluation of a learned transport map against fresh samples and exact references."""
+
+from __future__ import annotations
+
+import logging
+
+import torch
+
+from otm import metrics
+from otm.config import EvalSettings
+from otm.distributions import Distribution
+from otm.exact_ot import discrete_ot_cost
+from otm.manifolds import Manifold
+from otm.transport.maps import TransportMap
+
+log = logging.getLogger(__name__)
+
+
+def evaluate_transport(manifold: Manifold, tmap: TransportMap, source: Distribution, target: Distribution,
+                       settings: EvalSettings, generator: torch.Generator, device: torch.device):
+    """Return (samples, metrics): the arrays of samples.npz and the numbers of metrics.json."""
+    n = settings.n
+
+    def draw(dist: Distribution, k: int) -> torch.Tensor:
+        return dist.sample(k, generator).to(device)
+
+    src, tgt = draw(source, n), draw(target, n)
+    fwd = tmap.forward(src)
+    bwd = tmap.backward(tgt)
+    t = torch.linspace(0.0, 1.0, settings.trajectory_steps, device=device)
+    traj = tmap.trajectory(src, t)
+
+    out: dict[str, float | str] = {}
+    out["ed_forward"] = metrics.energy_distance(manifold, fwd, draw(target, n))
+    out["ed_backward"] = metrics.energy_distance(manifold, bwd, draw(source, n))
+    out["ed_forward_floor"] = metrics.noise_floor(manifold, lambda k: draw(target, k), n, settings.floor_repeats)
+    out["ed_backward_floor"] = metrics.noise_floor(manifold, lambda k: draw(source, k), n, settings.floor_repeats)
+    out["ed_forward_ratio"] = out["ed_forward"] / out["ed_forward_floor"]
+    out["ed_backward_ratio"] = out["ed_backward"] / out["ed_backward_floor"]
+    out["cost_forward"] = metrics.transport_cost(manifold, src, fwd)
+    out["cost_backward"] = metrics.transport_cost(manifold, tgt, bwd)
+
+    big = settings.n_reference
+    exact = manifold.exact_transport(source.sample(big, generator), target.sample(big, generator))
+    if exact is not None:
+        cost, fwd_map = exact
+        _, bwd_map = manifold.exact_transport(target.sample(big, generator), source.sample(big, generator))
+        out["cost_exact"] = float(cost)
+        out["cost_exact_method"] = f"{type(manifold).__name__}.exact_transport on {big} samples"
+        out["map_rms_forward"] = metrics.rms_geodesic_error(manifold, fwd, fwd_map(src))
+        out["map_rms_backward"] = metrics.rms_geodesic_error(manifold, bwd, bwd_map(tgt))
+    else:
+        m = settings.n_exact
+        out["cost_exact"] = discrete_ot_cost(manifold, draw(source, m), draw(target, m), max_n=m)
+        out["cost_exact_method"] = f"exact LP (POT emd2) on {m} x {m} samples"
+    out["cost_forward_ratio"] = out["cost_forward"] / out["cost_exact"]
+    out["cost_backward_ratio"] = out["cost_backward"] / out["cost_exact"]
+
+    samples = {"source": src, "target": tgt, "forward": fwd, "backward": bwd, "trajectory": traj,
+               "t": t}
+    return {k: v.detach().cpu().numpy() for k, v in samples.items()}, out

@@ -1,0 +1,31 @@
+"""The max-min objective of eq. (max-min-OT) and its conditional form (max-min-OT-FPF).
+
+J(phi, U) = E_{z~P}[phi(z)] + E_{z'~Q}[ c(exp_{z'}(-U(z')), z') - phi(exp_{z'}(-U(z'))) ]
+
+with c = d^2 / 2 from the true geodesic distance between the end points (not |U|^2 / 2,
+which differs once |U| passes the injectivity radius). phi maximises, U minimises.
+For conditional maps every network also reads the observation y of its sample.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from otm.manifolds import Manifold
+
+
+def pullback(manifold: Manifold, field, q: torch.Tensor, q_cond=None) -> torch.Tensor:
+    """exp_{z'}(-U(z')): the candidate inverse image of target points."""
+    return manifold.exp(q, -field(q, q_cond))
+
+
+def inner_objective(manifold: Manifold, phi, field, q, q_cond=None) -> torch.Tensor:
+    """E_Q[c(exp(-U), z') - phi(exp(-U))]: the part U minimises (= E_Q[phi^c])."""
+    moved = pullback(manifold, field, q, q_cond)
+    cost = 0.5 * manifold.sq_dist(moved, q)
+    return (cost - phi(moved, q_cond)).mean()
+
+
+def dual_objective(manifold: Manifold, phi, field, p, q, p_cond=None, q_cond=None) -> torch.Tensor:
+    """The full max-min objective J(phi, U) on one batch."""
+    return phi(p, p_cond).mean() + inner_objective(manifold, phi, field, q, q_cond)

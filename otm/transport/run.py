@@ -1,0 +1,114 @@
+"""`otm train`: build the problem from a config, train, checkpoint, evaluate, write outputs."""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from otm.config import (ConfigError, parse_device, parse_eval, parse_manifold, parse_network,
+                        parse_optimizer, require, to_container, _int)
+from otm.distributions import DistributionConfigError, build_distribution
+from otm.manifolds import build_manifold
+from otm.networks import Potential, VectorField
+from otm.transport.checkpoint import CheckpointError, load_checkpoint
+from otm.transport.evaluate import evaluate_transport
+from otm.transport.maps import TransportMap
+from otm.transport.trainer import Trainer, TrainData
+
+log = logging.getLogger(__name__)
+
+CHECKPOINT = "checkpoint.pt"
+
+
+class TransportExperiment:
+    """Everything `otm train` builds from one validated config."""
+
+    def __init__(self, cfg):
+        c = to_container(cfg)
+        self.cfg = c
+        self.seed = _int(c, "seed", "")
+        self.device = torch.device(parse_device(c.get("device")))
+        name, params = parse_manifold(c["manifold"])
+        self.manifold = build_manifold(name, **params)
+        d = c["distribution"]
+        require(d.get("manifold") == name, "distribution.manifold", d.get("manifold"),
+                f"this distribution is for another manifold; pick one for manifold={name}")
+        try:
+            self.source = build_distribution(self.manifold, d["source"], "distribution.source")
+            self.target = build_distribution(self.manifold, d["target"], "distribution.target")
+        except DistributionConfigError as e:
+            raise ConfigError(str(e)) from e
+        self.net = parse_network(c["network"])
+        self.opt = parse_optimizer(c["optimizer"])
+        self.eval = parse_eval(c["eval"])
+        self.n_train = _int(c["data"], "n_train", "data.", 1)
+        require(self.opt.batch_size <= self.n_train, "optimizer.batch_size", self.opt.batch_size,
+                f"must be <= data.n_train={self.n_train}")
+        self.checkpoint_every = _int(c, "checkpoint_every", "", 0)
+        self.threads = _int(c, "threads", "", 0)
+
+    def build(self):
+        """Seeded networks, trainer and training data."""
+        if self.threads:
+            torch.set_num_threads(self.threads)
+        torch.manual_seed(self.seed)
+        kw = dict(width=self.net.width, blocks=self.net.blocks, activation=self.net.activation)
+        phi = Potential(self.manifold, **kw).to(self.device)
+        field = VectorField(self.manifold, **kw).to(self.device)
+        trainer = Trainer(self.manifold, phi, field, self.opt, seed=self.seed, device=self.device)
+        trainer.meta = {"manifold": self.manifold.name, "network": dict(self.cfg["network"]),
+                        "embed_dim": self.manifold.embed_dim, "tangent_dim": self.manifold.tangent_dim}
+        g = torch.Generator().manual_seed(self.seed)
+        data = TrainData(p=self.source.sample(self.n_train, g).to(self.device),
+                         q=self.target.sample(self.n_train, g).to(self.device))
+        return trainer, data
+
+
+def check_compatible(meta: dict, expected: dict, path: Path) -> None:
+    """Refuse a checkpoint made for another manifold or network shape."""
+    for k, v in expected.items():
+        if meta.get(k) != v:
+            raise CheckpointError(f"{path}: made for {k}={meta.get(k)!r}, this run has {k}={v!r}")
+
+
+def run_training(cfg, out_dir: Path) -> dict:
+    """Train (or resume) in ``out_dir`` and write checkpoint.pt, samples.npz, metrics.json, plots."""
+    exp = TransportExperiment(cfg)
+    out_dir = Path(out_dir)
+    trainer, data = exp.build()
+    ckpt = out_dir / CHECKPOINT
+    if exp.cfg.get("resume"):
+        state = load_checkpoint(ckpt, map_location=exp.device)
+        check_compatible(state.get("meta", {}), trainer.meta, ckpt)
+        trainer.load_state_dict(state["trainer"])
+        log.info("resumed from %s at iteration %d", ckpt, trainer.iteration)
+    log.info("training %s -> %s on %s, %d iterations", exp.cfg["distribution"]["source"].get("kind"),
+             exp.cfg["distribution"]["target"].get("kind"), exp.manifold, exp.opt.iterations)
+    t0 = time.perf_counter()
+    trainer.fit(data, checkpoint_path=ckpt, checkpoint_every=exp.checkpoint_every)
+    wall = time.perf_counter() - t0
+
+    phi, field = trainer.eval_networks
+    tmap = TransportMap(exp.manifold, phi.eval(), field.eval())
+    g = torch.Generator().manual_seed(exp.seed + 1)
+    samples, numbers = evaluate_transport(exp.manifold, tmap, exp.source, exp.target, exp.eval, g, exp.device)
+    numbers.update({"train_wall_time_s": wall, "iterations": trainer.iteration,
+                    "final_objective": trainer.history.objective[-1] if trainer.history.objective else None,
+                    "seed": exp.seed, "manifold": exp.manifold.name})
+    np.savez(out_dir / "samples.npz", **samples)
+    (out_dir / "metrics.json").write_text(json.dumps(numbers, indent=2) + "\n")
+    (out_dir / "history.json").write_text(json.dumps(
+        {"iteration": trainer.history.iterations, "objective": trainer.history.objective}) + "\n")
+    from otm.plots import plot_transport
+
+    title = f"OT on {type(exp.manifold).__name__}"
+    plot_transport(exp.manifold, samples, out_dir, title=title)
+    log.info("energy distance / floor: forward %.2f, backward %.2f; cost / exact: forward %.3f, backward %.3f",
+             numbers["ed_forward_ratio"], numbers["ed_backward_ratio"], numbers["cost_forward_ratio"],
+             numbers["cost_backward_ratio"])
+    return numbers

@@ -1,0 +1,247 @@
+"""Alternating Adam optimisation of the max-min objective, with checkpoints and resume."""
+
+from __future__ import annotations
+
+import copy
+import logging
+import math
+import signal
+import threading
+import time
+from dataclasses import dataclass, field as dc_field
+from pathlib import Path
+from typing import Callable
+
+import torch
+from tqdm.auto import tqdm
+
+from otm.manifolds import Manifold
+from otm.transport.checkpoint import save_checkpoint
+from otm.transport.objective import inner_objective, pullback
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class OptimizerSettings:
+    """The optimizer config group (see conf/optimizer/*.yaml)."""
+
+    name: str = "adam"
+    lr: float = 1e-3
+    lr_final: float = 1e-5
+    schedule: str = "cosine"  # constant | cosine | exponential
+    betas: tuple[float, float] = (0.9, 0.999)
+    batch_size: int = 64
+    inner_steps: int = 10
+    iterations: int = 5000
+    ema_decay: float = 0.0  # 0 disables averaging of the networks' weights
+    log_every: int = 50
+
+    def lr_factor(self, k: int) -> float:
+        """Learning-rate multiplier at outer iteration k."""
+        if self.schedule == "constant" or self.iterations <= 1:
+            return 1.0
+        frac = min(k / (self.iterations - 1), 1.0)
+        r = self.lr_final / self.lr
+        if self.schedule == "exponential":
+            return r ** frac
+        return r + (1.0 - r) * 0.5 * (1.0 + math.cos(math.pi * frac))  # cosine
+
+
+class TrainingInterrupted(Exception):
+    """Raised after a checkpoint was written in response to SIGINT/SIGTERM."""
+
+    def __init__(self, iteration: int, signum: int):
+        super().__init__(f"interrupted by signal {signum} at iteration {iteration}")
+        self.iteration, self.signum = iteration, signum
+
+
+class NumericalFault(Exception):
+    """The objective or a gradient became NaN/Inf."""
+
+    def __init__(self, iteration: int):
+        super().__init__(f"non-finite objective or gradient at iteration {iteration}")
+        self.iteration = iteration
+
+
+class _EMA:
+    """Exponential moving average of a module's parameters (an evaluation copy)."""
+
+    def __init__(self, module: torch.nn.Module, decay: float):
+        self.decay = decay
+        self.module = copy.deepcopy(module).requires_grad_(False)
+
+    @torch.no_grad()
+    def update(self, module: torch.nn.Module) -> None:
+        torch._foreach_lerp_(list(self.module.parameters()), list(module.parameters()), 1.0 - self.decay)
+
+
+@dataclass
+class TrainData:
+    """Training samples of the two sides: P (phi's side) and Q (U's side), with optional observations."""
+
+    p: torch.Tensor
+    q: torch.Tensor
+    p_cond: torch.Tensor | None = None
+    q_cond: torch.Tensor | None = None
+
+
+@dataclass
+class History:
+    iterations: list[int] = dc_field(default_factory=list)
+    objective: list[float] = dc_field(default_factory=list)
+
+
+class Trainer:
+    """Solves max_phi min_U J(phi, U) by alternating Adam steps (inner_steps U-steps per phi-step)."""
+
+    def __init__(self, manifold: Manifold, phi: torch.nn.Module, field: torch.nn.Module,
+                 settings: OptimizerSettings, seed: int = 0, device: str | torch.device = "cpu"):
+        self.manifold, self.phi, self.field, self.s = manifold, phi, field, settings
+        self.device = torch.device(device)
+        self.opt_phi = torch.optim.Adam(phi.parameters(), lr=settings.lr, betas=tuple(settings.betas))
+        self.opt_field = torch.optim.Adam(field.parameters(), lr=settings.lr, betas=tuple(settings.betas))
+        self.scheds = [torch.optim.lr_scheduler.LambdaLR(o, settings.lr_factor)
+                       for o in (self.opt_phi, self.opt_field)]
+        self.ema = ([_EMA(phi, settings.ema_decay), _EMA(field, settings.ema_decay)]
+                    if settings.ema_decay > 0 else None)
+        self.generator = torch.Generator(device=self.device).manual_seed(int(seed))
+        self.iteration = 0
+        self.history = History()
+        self._stop_signal: int | None = None
+        #: extra entries written into every checkpoint (set by the caller: config, shapes)
+        self.meta: dict = {}
+
+    # ---- evaluation networks --------------------------------------------------------
+
+    @property
+    def eval_networks(self) -> tuple[torch.nn.Module, torch.nn.Module]:
+        """(phi, U) used for the maps: the weight averages when enabled."""
+        if self.ema is not None:
+            return self.ema[0].module, self.ema[1].module
+        return self.phi, self.field
+
+    # ---- state ----------------------------------------------------------------------
+
+    def state_dict(self) -> dict:
+        return {
+            "iteration": self.iteration,
+            "phi": self.phi.state_dict(),
+            "field": self.field.state_dict(),
+            "opt_phi": self.opt_phi.state_dict(),
+            "opt_field": self.opt_field.state_dict(),
+            "scheds": [s.state_dict() for s in self.scheds],
+            "ema": [e.module.state_dict() for e in self.ema] if self.ema else None,
+            "generator": self.generator.get_state(),
+            "history": {"iterations": self.history.iterations, "objective": self.history.objective},
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.iteration = int(state["iteration"])
+        self.phi.load_state_dict(state["phi"])
+        self.field.load_state_dict(state["field"])
+        self.opt_phi.load_state_dict(state["opt_phi"])
+        self.opt_field.load_state_dict(state["opt_field"])
+        for s, sd in zip(self.scheds, state["scheds"]):
+            s.load_state_dict(sd)
+        if self.ema and state.get("ema"):
+            for e, sd in zip(self.ema, state["ema"]):
+                e.module.load_state_dict(sd)
+        self.generator.set_state(state["generator"].cpu() if self.device.type == "cpu" else state["generator"])
+        self.history = History(list(state["history"]["iterations"]), list(state["history"]["objective"]))
+
+    # ---- training -------------------------------------------------------------------
+
+    def _batch(self, x: torch.Tensor, cond: torch.Tensor | None, size: int):
+        idx = torch.randint(x.shape[0], (size,), generator=self.generator, device=self.device)
+        return x[idx], (cond[idx] if cond is not None else None)
+
+    def step(self, data: TrainData) -> torch.Tensor:
+        """One outer iteration: inner_steps U-steps, then one phi-step. Returns J on the phi batch."""
+        s, m = self.s, self.manifold
+        self.phi.requires_grad_(False)
+        for _ in range(s.inner_steps):
+            q, qc = self._batch(data.q, data.q_cond, s.batch_size)
+            loss_u = inner_objective(m, self.phi, self.field, q, qc)
+            self.opt_field.zero_grad(set_to_none=True)
+            loss_u.backward()
+            self.opt_field.step()
+        self.phi.requires_grad_(True)
+
+        p, pc = self._batch(data.p, data.p_cond, s.batch_size)
+        q, qc = self._batch(data.q, data.q_cond, s.batch_size)
+        with torch.no_grad():
+            moved = pullback(m, self.field, q, qc)
+            cost = 0.5 * m.sq_dist(moved, q).mean()
+        phi_p, phi_moved = self.phi(p, pc).mean(), self.phi(moved, qc).mean()
+        loss_phi = phi_moved - phi_p  # maximise J in phi
+        self.opt_phi.zero_grad(set_to_none=True)
+        loss_phi.backward()
+        self.opt_phi.step()
+        for sched in self.scheds:
+            sched.step()
+        if self.ema is not None:
+            self.ema[0].update(self.phi)
+            self.ema[1].update(self.field)
+        return (cost - loss_phi).detach()
+
+    def _handle_signal(self, signum, frame):
+        self._stop_signal = signum
+
+    def fit(self, data: TrainData, checkpoint_path: Path | None = None, checkpoint_every: int = 0,
+            progress: bool = True, on_checkpoint: Callable[[], None] | None = None) -> History:
+        """Train up to ``settings.iterations`` outer iterations, resuming from ``self.iteration``.
+
+        SIGINT/SIGTERM finish the current iteration, write the checkpoint and raise
+        :class:`TrainingInterrupted`; a non-finite objective raises :class:`NumericalFault`
+        without overwriting the last good checkpoint.
+        """
+        s = self.s
+        in_main = threading.current_thread() is threading.main_thread()
+        old = {}
+        if in_main:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                old[sig] = signal.signal(sig, self._handle_signal)
+        acc = torch.zeros((), device=self.device)
+        n_acc = 0
+        t0 = time.perf_counter()
+        bar = tqdm(total=s.iterations, initial=self.iteration, disable=not progress,
+                   desc="train", unit="it", dynamic_ncols=True, mininterval=0.5)
+        try:
+            while self.iteration < s.iterations:
+                acc += self.step(data)
+                n_acc += 1
+                self.iteration += 1
+                bar.update(1)
+                last = self.iteration == s.iterations
+                if self.iteration % s.log_every == 0 or last:
+                    value = float(acc) / n_acc  # the only host sync of the loop
+                    acc.zero_()
+                    n_acc = 0
+                    if not math.isfinite(value) or not self._params_finite():
+                        raise NumericalFault(self.iteration)
+                    self.history.iterations.append(self.iteration)
+                    self.history.objective.append(value)
+                    bar.set_postfix(J=f"{value:.4f}", lr=f"{self.scheds[0].get_last_lr()[0]:.1e}")
+                if checkpoint_path is not None and (
+                        last or (checkpoint_every and self.iteration % checkpoint_every == 0)):
+                    if n_acc == 0 or self._params_finite():
+                        save_checkpoint(checkpoint_path, self.checkpoint_payload())
+                        if on_checkpoint:
+                            on_checkpoint()
+                if self._stop_signal is not None:
+                    if checkpoint_path is not None and self._params_finite():
+                        save_checkpoint(checkpoint_path, self.checkpoint_payload())
+                    raise TrainingInterrupted(self.iteration, self._stop_signal)
+        finally:
+            bar.close()
+            for sig, handler in old.items():
+                signal.signal(sig, handler)
+        log.info("trained %d iterations in %.1f s", s.iterations, time.perf_counter() - t0)
+        return self.history
+
+    def _params_finite(self) -> bool:
+        return all(torch.isfinite(p).all() for p in (*self.phi.parameters(), *self.field.parameters()))
+
+    def checkpoint_payload(self) -> dict:
+        return {"meta": dict(self.meta), "trainer": self.state_dict()}

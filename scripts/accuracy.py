@@ -1,0 +1,82 @@
+"""Accuracy table for the paper's four transport cases: `make accuracy` (ARGS="--seeds 0 1 2 -- key=value").
+
+Runs `otm train` for each case and seed (in parallel, one torch thread each), then writes
+outputs/accuracy/<timestamp>/accuracy.md and accuracy.json with the median over seeds of the
+energy-distance / noise-floor ratios, the cost / exact-cost ratios and the wall times.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+CASES = {
+    "S1 Gaussians (1)": ["manifold=s1"],
+    "S1 mixture (2)": ["manifold=s1", "distribution=s1_mixture"],
+    "SE(2)": ["manifold=se2"],
+    "SO(3)": ["manifold=so3"],
+}
+KEYS = ["ed_forward_ratio", "ed_backward_ratio", "cost_forward_ratio", "cost_backward_ratio",
+        "map_rms_forward", "map_rms_backward", "train_wall_time_s"]
+
+
+def run_one(case: str, seed: int, extra: list[str], root: Path) -> dict:
+    run_dir = root / f"{case.split()[0].replace('(', '').replace(')', '')}_{len(CASES[case])}_s{seed}"
+    cmd = ["otm", "train", *CASES[case], f"seed={seed}", *extra, f"hydra.run.dir={run_dir}"]
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        sys.stderr.write(proc.stderr[-2000:])
+        return {"case": case, "seed": seed, "error": proc.returncode}
+    m = json.loads((run_dir / "metrics.json").read_text())
+    m.update(case=case, seed=seed, wall_s=time.perf_counter() - t0, run_dir=str(run_dir))
+    print(f"  {case:<18} seed {seed}: ED/floor fwd {m['ed_forward_ratio']:.2f} bwd {m['ed_backward_ratio']:.2f}"
+          f"  cost/exact fwd {m['cost_forward_ratio']:.3f} bwd {m['cost_backward_ratio']:.3f}"
+          f"  ({m['wall_s']:.0f} s)", flush=True)
+    return m
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES), metavar="CASE")
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("overrides", nargs="*", help="extra otm train overrides, after --")
+    a = ap.parse_args()
+    root = a.out or Path("outputs/accuracy") / time.strftime("%Y-%m-%d_%H-%M-%S")
+    root.mkdir(parents=True, exist_ok=True)
+    jobs = [(c, s) for c in a.cases for s in a.seeds]
+    with ThreadPoolExecutor(a.jobs) as pool:
+        results = list(pool.map(lambda cs: run_one(*cs, a.overrides, root), jobs))
+    rows = ["| case | command | ED fwd / floor | ED bwd / floor | cost fwd / exact | cost bwd / exact "
+            "| map RMS fwd / bwd (rad) | train time (s) |", "|---|---|---|---|---|---|---|---|"]
+    table = {}
+    for case in a.cases:
+        ok = [r for r in results if r["case"] == case and "error" not in r]
+        if not ok:
+            rows.append(f"| {case} | failed | | | | | | |")
+            continue
+        med = {k: statistics.median(r[k] for r in ok) for k in KEYS if all(k in r for r in ok)}
+        rng = {k: (min(r[k] for r in ok), max(r[k] for r in ok)) for k in med}
+        table[case] = {"median": med, "range": rng, "seeds": [r["seed"] for r in ok]}
+        cmd = "`otm train " + " ".join(CASES[case] + a.overrides) + "`"
+        fmt = lambda k, p=2: f"{med[k]:.{p}f} ({rng[k][0]:.{p}f}–{rng[k][1]:.{p}f})"
+        rms = (f"{med['map_rms_forward']:.3f} / {med['map_rms_backward']:.3f}" if "map_rms_forward" in med else "–")
+        rows.append(f"| {case} | {cmd} | {fmt('ed_forward_ratio')} | {fmt('ed_backward_ratio')} | "
+                    f"{fmt('cost_forward_ratio', 3)} | {fmt('cost_backward_ratio', 3)} | {rms} | "
+                    f"{med['train_wall_time_s']:.0f} |")
+    md = "\n".join(rows) + f"\n\nMedian (min–max) over seeds {a.seeds}; runs in {root}.\n"
+    (root / "accuracy.md").write_text(md)
+    (root / "accuracy.json").write_text(json.dumps({"table": table, "runs": results}, indent=2))
+    print(md)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,105 @@
+"""The trainer: the objective it optimises, checkpoint/resume giving identical networks."""
+
+import math
+import signal
+
+import pytest
+import torch
+
+from otm.manifolds import SO3, Circle, Euclidean
+from otm.networks import Potential, VectorField
+from otm.transport.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from otm.transport.objective import dual_objective, inner_objective
+from otm.transport.trainer import OptimizerSettings, TrainData, Trainer, TrainingInterrupted
+
+
+def make(m, seed=0, iterations=30, **kw):
+    torch.manual_seed(seed)
+    phi, field = Potential(m, width=16, blocks=1), VectorField(m, width=16, blocks=1)
+    s = OptimizerSettings(iterations=iterations, inner_steps=3, batch_size=16, log_every=5, **kw)
+    g = torch.Generator().manual_seed(seed)
+    data = TrainData(p=m.random_uniform(200, g), q=m.random_uniform(200, g))
+    return Trainer(m, phi, field, s, seed=seed), data
+
+
+def params(tr):
+    return torch.cat([p.detach().flatten() for p in (*tr.phi.parameters(), *tr.field.parameters())])
+
+
+def test_objective_of_known_map_on_euclidean():
+    """With phi(z) = a.z and U = a, exp(-U) moves z' by -a: J = E_P[a.z] + |a|^2/2 - E_Q[a.(z'-a)]."""
+    m = Euclidean(2)
+    a = torch.tensor([0.3, -0.7])
+    phi = lambda z, y=None: z @ a
+    field = lambda z, y=None: a.expand_as(z)
+    p, q = torch.randn(100, 2), torch.randn(100, 2)
+    expected = (p @ a).mean() + 0.5 * a.dot(a) - ((q - a) @ a).mean()
+    assert torch.allclose(dual_objective(m, phi, field, p, q), expected)
+
+
+def test_cost_uses_geodesic_distance_not_tangent_norm():
+    """Past the cut locus the cost is d^2/2 of the end points, less than |U|^2/2."""
+    m = Circle()
+    phi = lambda z, y=None: torch.zeros_like(z)
+    field = lambda z, y=None: torch.full((z.shape[0], 1), 1.5 * math.pi)
+    q = torch.tensor([0.0, 1.0])
+    assert torch.allclose(inner_objective(m, phi, field, q), torch.tensor(0.5 * (0.5 * math.pi) ** 2))
+
+
+def test_lr_schedules():
+    s = OptimizerSettings(lr=1e-3, lr_final=1e-5, iterations=101, schedule="cosine")
+    assert s.lr_factor(0) == pytest.approx(1.0) and s.lr_factor(100) == pytest.approx(1e-2)
+    s.schedule = "exponential"
+    assert s.lr_factor(50) == pytest.approx(0.1)
+    s.schedule = "constant"
+    assert s.lr_factor(77) == 1.0
+
+
+@pytest.mark.parametrize("m", [Circle(), SO3()], ids=["s1", "so3"])
+def test_resume_gives_identical_networks(m, tmp_path):
+    full, data = make(m, iterations=30, ema_decay=0.9)
+    full.fit(data, progress=False)
+
+    first, data1 = make(m, iterations=30, ema_decay=0.9)
+
+    def interrupt():  # as if SIGTERM arrived during iteration 15
+        first._stop_signal = signal.SIGTERM
+
+    with pytest.raises(TrainingInterrupted):
+        first.fit(data1, checkpoint_path=tmp_path / "c.pt", checkpoint_every=15, progress=False,
+                  on_checkpoint=interrupt)
+    state = load_checkpoint(tmp_path / "c.pt")
+    second, data2 = make(m, seed=0, iterations=30, ema_decay=0.9)
+    torch.manual_seed(123)  # a different global RNG state must not matter
+    second.load_state_dict(state["trainer"])
+    assert second.iteration == 15
+    second.fit(data2, progress=False)
+    assert torch.equal(params(full), params(second))
+    assert all(torch.equal(a, b) for a, b in zip(full.ema[0].module.parameters(), second.ema[0].module.parameters()))
+
+
+def test_training_moves_the_objective_and_stays_finite():
+    m = Circle()
+    tr, data = make(m, iterations=40)
+    hist = tr.fit(data, progress=False)
+    assert len(hist.objective) == 8 and all(math.isfinite(v) for v in hist.objective)
+    assert not torch.equal(params(tr), params(make(m, iterations=40)[0]))
+
+
+def test_checkpoint_refuses_code_and_garbage(tmp_path):
+    class Payload:
+        def __reduce__(self):
+            return (exec, ("open(%r, 'w').write('pwned')" % str(tmp_path / "ran"),))
+
+    import pickle
+
+    bad = tmp_path / "evil.pt"
+    bad.write_bytes(pickle.dumps({"x": Payload()}))
+    with pytest.raises(CheckpointError):
+        load_checkpoint(bad)
+    assert not (tmp_path / "ran").exists()
+    junk = tmp_path / "junk.pt"
+    save_checkpoint(junk, {"a": torch.ones(3)})
+    junk.write_bytes(junk.read_bytes()[:20])
+    with pytest.raises(CheckpointError):
+        load_checkpoint(junk)
