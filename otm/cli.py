@@ -38,6 +38,12 @@ def _fail(msg: str) -> None:
     sys.exit(EXIT_USAGE)
 
 
+def _say(level: int, msg: str) -> None:
+    """Log to the run's log file and print one line on stderr (Hydra's console log goes to stdout)."""
+    log.log(level, "%s", msg)
+    sys.stderr.write(f"otm: {msg}\n")
+
+
 def _resume_overrides(args: list[str]) -> list[str]:
     """Turn `resume=DIR` into DIR's original overrides, run in DIR itself."""
     resume = [a for a in args if a.startswith("resume=")]
@@ -76,14 +82,13 @@ def _task(command: str):
             numbers = run_filter(cfg, out_dir)
             return numbers.get("key_metric")
         except (ConfigError, CheckpointError) as e:
-            log.error("%s", e)
-            sys.stderr.write(f"otm: error: {e}\n")
+            _say(logging.ERROR, f"error: {e}")
             sys.exit(EXIT_USAGE)
         except TrainingInterrupted as e:
-            log.warning("%s; checkpoint saved. Resume with: otm %s resume=%s", e, command, out_dir)
+            _say(logging.WARNING, f"{e}; checkpoint saved. Resume with: otm {command} resume={out_dir}")
             sys.exit(128 + e.signum)
         except NumericalFault as e:
-            log.error("%s; the last good checkpoint is kept in %s", e, out_dir)
+            _say(logging.ERROR, f"{e}; the last good checkpoint is kept in {out_dir}")
             sys.exit(1)
 
     return task

@@ -11,7 +11,6 @@ from typing import Callable
 
 import torch
 
-from otm.manifolds.circle import Circle
 
 # at most this many pairwise distances per tile (32 MiB of float64)
 _TILE = 1 << 22
@@ -33,39 +32,20 @@ def _pair_sum(ex: torch.Tensor, ey: torch.Tensor, chunk: int, same: bool = False
     return float(total)
 
 
-def _circle_pair_sum(a: torch.Tensor, b: torch.Tensor) -> float:
-    """sum_ij |e^{i a_i} - e^{i b_j}| = sum_ij 2 |sin((a_i - b_j) / 2)| in O((n + m) log m).
-
-    For angles in [0, 2pi) with a >= b, sin((a - b)/2) >= 0 equals Im(e^{ia/2} e^{-ib/2}),
-    so with b sorted each a_i needs only prefix sums of e^{-ib/2} and e^{ib/2}.
-    """
-    a = torch.remainder(a.double(), 2 * math.pi)
-    b = torch.remainder(b.double(), 2 * math.pi).sort().values
-    k = torch.searchsorted(b, a, right=True)  # number of b_j <= a_i
-    zero = torch.zeros(1, dtype=torch.float64, device=b.device)
-    cb, sb = torch.cos(0.5 * b), torch.sin(0.5 * b)
-    pc, ps = torch.cat([zero, cb.cumsum(0)]), torch.cat([zero, sb.cumsum(0)])
-    ca, sa = torch.cos(0.5 * a), torch.sin(0.5 * a)
-    # b_j <= a_i: Im(e^{ia/2} sum e^{-ib/2}) = sa * sum cb - ca * sum sb
-    below = sa * pc[k] - ca * ps[k]
-    # b_j > a_i: Im(e^{ib/2} e^{-ia/2}) summed = ca * sum sb - sa * sum cb over the rest
-    above = ca * (ps[-1] - ps[k]) - sa * (pc[-1] - pc[k])
-    return float(2.0 * (below + above).sum())
-
-
 def energy_distance(manifold, x: torch.Tensor, y: torch.Tensor, chunk: int = 2048) -> float:
     """V-statistic energy distance 2 E|X-Y| - E|X-X'| - E|Y-Y'| on the embedded points.
 
     |.| is the Euclidean (chordal) distance between ``manifold.embed`` of the points,
-    which makes this a metric between distributions. On the circle an exact
-    O(n log n) formula replaces the O(n^2) tiled sums.
+    which makes this a metric between distributions. A manifold with a closed form
+    (``chordal_pair_sum``, e.g. the circle's O(n log n) one) replaces the O(n^2) tiled sums.
     """
     n, m = x.shape[0], y.shape[0]
     if n == 0 or m == 0:
         raise ValueError(f"energy_distance needs non-empty samples, got {n} and {m} points")
     with torch.no_grad():
-        if isinstance(manifold, Circle) and type(manifold).embed is Circle.embed:
-            sxy, sxx, syy = _circle_pair_sum(x, y), _circle_pair_sum(x, x), _circle_pair_sum(y, y)
+        fast = manifold.chordal_pair_sum(x, y)
+        if fast is not None:
+            sxy, sxx, syy = fast, manifold.chordal_pair_sum(x, x), manifold.chordal_pair_sum(y, y)
         else:
             ex = manifold.embed(x.double()).reshape(n, -1)
             ey = manifold.embed(y.double()).reshape(m, -1)

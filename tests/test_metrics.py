@@ -45,8 +45,8 @@ def test_generic_tiles_equal_circle_formula():
     x = torch.remainder(torch.randn(300, generator=g), 2 * math.pi)
     y = c.random_uniform(200, generator=g)
     ex, ey = c.embed(x.double()), c.embed(y.double())
-    assert metrics._pair_sum(ex, ey, 64) == pytest.approx(metrics._circle_pair_sum(x, y), rel=1e-12)
-    assert metrics._pair_sum(ex, ex, 64, same=True) == pytest.approx(metrics._circle_pair_sum(x, x), rel=1e-12)
+    assert metrics._pair_sum(ex, ey, 64) == pytest.approx(Circle().chordal_pair_sum(x, y), rel=1e-12)
+    assert metrics._pair_sum(ex, ex, 64, same=True) == pytest.approx(Circle().chordal_pair_sum(x, x), rel=1e-12)
 
 
 @pytest.mark.parametrize("manifold", MANIFOLDS, ids=repr)
@@ -73,7 +73,7 @@ def test_energy_distance_large_n_is_quick():
     ed = metrics.energy_distance(c, x, y)
     assert math.isfinite(ed) and ed > 0.01
     pair = metrics._pair_sum(c.embed(x.double()), c.embed(y.double()), 2048)
-    assert pair == pytest.approx(metrics._circle_pair_sum(x, y), rel=1e-10)
+    assert pair == pytest.approx(Circle().chordal_pair_sum(x, y), rel=1e-10)
 
 
 def test_noise_floor_positive_and_shrinks_like_one_over_n():

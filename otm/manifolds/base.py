@@ -112,6 +112,10 @@ class Manifold(ABC):
             return "non-finite values"
         return None
 
+    def chordal_pair_sum(self, a: torch.Tensor, b: torch.Tensor) -> float | None:
+        """sum_ij |embed(a_i) - embed(b_j)| in closed form, or None to use the tiled sum."""
+        return None
+
     def exact_transport(self, source: torch.Tensor, target: torch.Tensor):
         """Exact OT between large samples when this manifold has a fast solver.
 

@@ -1,0 +1,43 @@
+# otm filter: sample posteriors with conditional transport maps (eq. max-min-OT-FPF).
+# The model picks its manifold (conf/model/<name>.yaml has `defaults: [/manifold: ...]`).
+defaults:
+  - model: s1_static
+  - network: residual
+  - optimizer: adam
+  - _self_
+  - override hydra/help: otm
+
+seed: 0
+device: cpu            # auto | cpu | cuda
+threads: 1             # torch CPU threads; 1 is fastest for width-32 networks (0: torch default)
+resume: null           # a run folder to continue: otm filter resume=outputs/2026-12-14/10-00-00
+checkpoint_every: 500  # outer iterations between checkpoints in static mode (0: only at the end)
+
+optimizer:
+  # outer iterations of one training: the static map, or one time step of the dynamic filter
+  iterations: ${model.iterations}
+
+eval:
+  floor_repeats: 5     # independent pairs averaged for each energy-distance noise floor
+  mode_radius: 0.5     # geodesic radius around a consistent state that counts as "near" it
+
+hydra:
+  job:
+    name: filter
+    chdir: false
+  run:
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    subdir: ${hydra.job.num}
+  help:
+    footer: |
+      Examples:
+        otm filter                                  # S1 heading from one range measurement
+        otm filter model=se2_static                 # SE(2) pose from one range measurement
+        otm filter model=so3_static model.y='[1,0,0,0.7071]'
+        otm filter model=s1_dynamic                 # sequential filter: OT vs EnKF vs SIR
+        otm filter model=s1_dynamic model.simulations=2 model.steps=10
+        otm filter --cfg job                        # print the composed config
+        otm filter resume=outputs/2026-12-14/10-00-00
+      Outputs go to outputs/YYYY-MM-DD/HH-MM-SS/ (hydra.run.dir=... to change).

@@ -1,0 +1,52 @@
+"""Training data and the learned map of the conditional problem (eq. max-min-OT-FPF).
+
+phi's side P is the joint P_XY (pairs (x_i, y_i) with y_i = h(x_i) + W_i); U's side Q
+is the independent coupling P_X x P_Y (x_i with a permuted y). The trainer's pull-back
+exp_x(-U(x, y)) carries Q to P, so for a fixed observation y it carries the prior
+P_X to the posterior P_X|Y(. | y).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from otm.transport.trainer import TrainData
+
+
+def joint_training_data(model, n: int, generator: torch.Generator | None = None,
+                        independent_q: bool = False) -> TrainData:
+    """TrainData(p=x, p_cond=y, q=x', q_cond=y[perm]) with x ~ prior, y = observe(x).
+
+    x' = x (default) or an independent prior draw (``independent_q=True``); y[perm] uses
+    a random permutation from ``generator``, which breaks the pairing.
+    """
+    x = model.sample_prior(n, generator)
+    y = model.observe(x, generator)
+    q = model.sample_prior(n, generator) if independent_q else x
+    perm = torch.randperm(n, generator=generator)
+    return TrainData(p=x, q=q, p_cond=y, q_cond=y[perm])
+
+
+class ConditionalMap:
+    """T(x, y) = exp_x(-U(x, y)) from a trained conditional field U (and optionally its phi)."""
+
+    def __init__(self, manifold, field, phi=None):
+        self.manifold, self.field, self.phi = manifold, field, phi
+
+    @classmethod
+    def from_trainer(cls, trainer) -> "ConditionalMap":
+        """The map of a trained :class:`~otm.transport.trainer.Trainer` (its EMA networks when enabled)."""
+        phi, field = trainer.eval_networks
+        return cls(trainer.manifold, field, phi)
+
+    @torch.no_grad()
+    def apply(self, x: torch.Tensor, y_obs: torch.Tensor) -> torch.Tensor:
+        """Posterior particles exp_x(-U(x, y_obs)) from prior particles x; y_obs (m,) is broadcast to (n, m)."""
+        n = x.shape[0]
+        y = torch.as_tensor(y_obs, dtype=x.dtype if x.is_floating_point() else None)
+        y = y.reshape(-1, y.shape[-1] if y.dim() else 1)
+        if y.shape[0] == 1:
+            y = y.expand(n, y.shape[1])
+        return self.manifold.wrap(self.manifold.exp(x, -self.field(x, y)))
+
+    __call__ = apply

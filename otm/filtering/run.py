@@ -1,0 +1,579 @@
+"""`otm filter`: the paper's filtering examples (Sec. IV) from a config, with outputs and checkpoints.
+
+Static mode (models s1_static, se2_static, so3_static, linear_gaussian): one observation y
+(``model.y`` or simulated from a true state drawn from the prior), the conditional map
+T(x, y) = exp_x(-U(x, y)) trained on joint samples (eq. max-min-OT-FPF) and applied at y to
+prior particles, SIR on the same particles, and an exact reference posterior.
+
+Dynamic mode (model s1_dynamic): the sequential OT filter of Al-Jarrah et al. (2023) next to
+EnKF and SIR on the same simulated truths and observations, with the MSE of f(theta) = d(theta, 0)
+against time averaged over ``model.simulations`` runs, for each setup of ``model.u_filter``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import signal
+import threading
+import time
+import zlib
+from contextlib import contextmanager
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from otm.config import (ConfigError, parse_device, parse_manifold, parse_network, parse_optimizer,
+                        require, to_container, _float, _int)
+from otm.filtering.conditional import ConditionalMap, joint_training_data
+from otm.filtering.enkf import enkf_update_manifold
+from otm.filtering.exact import (_orthonormal_frame, _rotations_from_column, grid_posterior_s1,
+                                 grid_posterior_se2, sample_posterior_so3)
+from otm.filtering.models import (CircleDynamics, CircleRangeSensor, LinearGaussian, PoseRangeSensor,
+                                  RotationSensor)
+from otm.filtering.sir import sir_update
+from otm.manifolds import build_manifold
+from otm.manifolds.circle import TWO_PI, angle_diff, wrap_angle
+from otm.metrics import energy_distance, noise_floor
+from otm.networks import Potential, VectorField
+from otm.transport.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from otm.transport.run import check_compatible
+from otm.transport.trainer import Trainer, TrainData, TrainingInterrupted
+
+log = logging.getLogger(__name__)
+
+CHECKPOINT = "checkpoint.pt"
+
+#: sensor name -> the manifold it lives on
+SENSOR_MANIFOLD = {"circle_range": "s1", "pose_range": "se2", "rotation": "so3",
+                   "linear_gaussian": "euclidean"}
+_COMMON = {"name", "manifold", "mode", "sensor", "noise_std", "y", "n", "iterations"}
+_SENSOR_KEYS = {"circle_range": {"ell"}, "pose_range": {"x_low", "x_high"}, "rotation": set(),
+                "linear_gaussian": {"m0", "P0", "H"}}
+_MODE_KEYS = {"static": {"n_train", "exact", "plot_components"},
+              "dynamic": {"process_std", "u_true", "u_filter", "steps", "simulations",
+                          "iterations_first", "warm_start"}}
+_EXACT_KEYS = {"circle_range": ("n_grid",), "pose_range": ("nx", "ntheta"), "rotation": ("n",),
+               "linear_gaussian": ("n",)}
+
+
+def _sub_seed(seed: int, *tags) -> int:
+    """A deterministic 63-bit seed for one stream (truth, particles, training, ...) of one run."""
+    words = [int(seed) & 0xFFFFFFFF] + [t if isinstance(t, int) else zlib.crc32(t.encode()) for t in tags]
+    return int(np.random.SeedSequence(words).generate_state(2, np.uint64)[0] >> np.uint64(1))
+
+
+def _generator(seed: int, *tags) -> torch.Generator:
+    return torch.Generator().manual_seed(_sub_seed(seed, *tags))
+
+
+def _number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _matrix(value, key: str, shape: tuple[int | None, int | None]) -> torch.Tensor:
+    ok = isinstance(value, (list, tuple)) and len(value) > 0 and all(
+        isinstance(r, (list, tuple)) and len(r) == len(value[0]) and all(_number(v) for v in r) for r in value)
+    require(ok, key, value, "must be a matrix: a list of equally long lists of numbers")
+    t = torch.tensor(value, dtype=torch.float64)
+    for i, s in enumerate(shape):
+        require(s is None or t.shape[i] == s, key, value, f"must have shape ({shape[0]}, {shape[1]})")
+    return t
+
+
+@dataclass
+class Settings:
+    """The validated model group."""
+
+    name: str
+    mode: str
+    sensor: str
+    n: int
+    iterations: int
+    y: torch.Tensor | None = None
+    n_train: int = 0
+    exact: dict | None = None
+    plot_components: list | None = None
+    process_std: float = 0.1
+    u_true: float = 0.0
+    u_filter: dict | None = None
+    steps: int = 0
+    simulations: int = 0
+    iterations_first: int = 0
+    warm_start: bool = True
+
+
+class FilterExperiment:
+    """Everything `otm filter` builds from one validated config."""
+
+    def __init__(self, cfg):
+        c = to_container(cfg)
+        self.cfg = c
+        self.seed = _int(c, "seed", "")
+        self.device = torch.device(parse_device(c.get("device")))
+        name, params = parse_manifold(c["manifold"])
+        mc = c.get("model")
+        require(isinstance(mc, dict), "model", mc, "pick a model: model=s1_static (see conf/model/)")
+        require(mc.get("manifold") == name, "model.manifold", mc.get("manifold"),
+                f"this model is for another manifold than manifold={name}; drop the manifold override "
+                f"(the model picks its own)")
+        sensor = mc.get("sensor")
+        require(sensor in SENSOR_MANIFOLD, "model.sensor", sensor, f"allowed: {', '.join(SENSOR_MANIFOLD)}")
+        require(SENSOR_MANIFOLD[sensor] == name, "model.sensor", sensor,
+                f"lives on manifold {SENSOR_MANIFOLD[sensor]}, not {name}")
+        mode = mc.get("mode")
+        require(mode in _MODE_KEYS, "model.mode", mode, "allowed: static, dynamic")
+        known = _COMMON | _SENSOR_KEYS[sensor] | _MODE_KEYS[mode]
+        for k in mc:
+            require(k in known, f"model.{k}", mc[k], f"unknown key for a {mode} {sensor} model, "
+                    f"allowed: {', '.join(sorted(known))}")
+        self.manifold = build_manifold(name, **params)
+        self.model = self._build_model(mc, sensor, name, params)
+        self.net = parse_network(c["network"])
+        self.opt = parse_optimizer(c["optimizer"])
+        self.threads = _int(c, "threads", "", 0)
+        self.checkpoint_every = _int(c, "checkpoint_every", "", 0)
+        ev = c.get("eval") or {}
+        self.floor_repeats = _int(ev, "floor_repeats", "eval.", 1)
+        self.mode_radius = _float(ev, "mode_radius", "eval.", positive=True)
+        self.s = self._parse_settings(mc, mode, sensor)
+
+    # ---- validation ---------------------------------------------------------------------
+
+    def _build_model(self, mc: dict, sensor: str, manifold_name: str, params: dict):
+        noise = _float(mc, "noise_std", "model.", positive=True)
+        if sensor == "circle_range":
+            ell = _float(mc, "ell", "model.")
+            require(0.0 <= ell < 1.0, "model.ell", ell, "must lie in [0, 1) (the robot is inside the unit room)")
+            return CircleRangeSensor(ell=ell, noise_std=noise)
+        if sensor == "pose_range":
+            lo, hi = _float(mc, "x_low", "model."), _float(mc, "x_high", "model.")
+            require(-1.0 <= lo < hi <= 1.0, "model.x_high", hi, f"need -1 <= x_low={lo} < x_high <= 1 (inside the room)")
+            return PoseRangeSensor(noise_std=noise, x_low=lo, x_high=hi)
+        if sensor == "rotation":
+            return RotationSensor(noise_std=noise)
+        d = params.get("dim", 1)
+        m0 = mc.get("m0")
+        require(isinstance(m0, (list, tuple)) and len(m0) == d and all(_number(v) for v in m0), "model.m0", m0,
+                f"must be a list of {d} numbers (manifold.dim={d})")
+        p0 = _matrix(mc.get("P0"), "model.P0", (d, d))
+        require(bool(torch.allclose(p0, p0.T)) and bool((torch.linalg.eigvalsh(p0) > 0).all()), "model.P0",
+                mc.get("P0"), "must be symmetric positive definite")
+        h = _matrix(mc.get("H"), "model.H", (None, d))
+        return LinearGaussian(m0=m0, P0=p0.tolist(), H=h.tolist(), noise_std=noise)
+
+    def _parse_settings(self, mc: dict, mode: str, sensor: str) -> Settings:
+        m = self.model.obs_dim
+        s = Settings(name=str(mc.get("name")), mode=mode, sensor=sensor, n=_int(mc, "n", "model.", 2),
+                     iterations=_int(mc, "iterations", "model.", 1))
+        y = mc.get("y")
+        if y is not None:
+            if _number(y) and m == 1:
+                y = [y]
+            require(isinstance(y, (list, tuple)) and all(_number(v) for v in y), "model.y", y,
+                    f"must be null or a list of {m} numbers (this model observes {m} value(s))")
+            require(len(y) == m, "model.y", y, f"must have length {m} (the model's observation dimension), "
+                    f"got {len(y)}")
+            s.y = torch.tensor([float(v) for v in y])
+        if mode == "static":
+            s.n_train = _int(mc, "n_train", "model.", 2)
+            require(self.opt.batch_size <= s.n_train, "optimizer.batch_size", self.opt.batch_size,
+                    f"must be <= model.n_train={s.n_train}")
+            ex = mc.get("exact")
+            require(isinstance(ex, dict), "model.exact", ex, f"must hold {', '.join(_EXACT_KEYS[sensor])}")
+            for k in ex:
+                require(k in _EXACT_KEYS[sensor], f"model.exact.{k}", ex[k],
+                        f"unknown key, allowed: {', '.join(_EXACT_KEYS[sensor])}")
+            s.exact = {k: _int(ex, k, "model.exact.", 2) for k in _EXACT_KEYS[sensor]}
+            pc = mc.get("plot_components")
+            if pc is not None:
+                ok = isinstance(pc, list) and len(pc) >= 1 and all(
+                    isinstance(ij, list) and len(ij) == 2 and all(isinstance(v, int) and 0 <= v < 3 for v in ij)
+                    for ij in pc)
+                require(ok and sensor == "rotation", "model.plot_components", pc,
+                        "a list of [row, column] pairs in 0..2 (SO(3) models only)")
+                s.plot_components = [tuple(ij) for ij in pc]
+            return s
+        require(sensor == "circle_range", "model.sensor", sensor, "dynamic mode is implemented for circle_range")
+        require(s.y is None, "model.y", mc.get("y"),
+                "must be null in dynamic mode (every simulation draws its own truth and observations)")
+        require(self.opt.batch_size <= s.n, "optimizer.batch_size", self.opt.batch_size,
+                f"must be <= model.n={s.n} (the particles are the training samples)")
+        s.process_std = _float(mc, "process_std", "model.", positive=True)
+        s.u_true = _float(mc, "u_true", "model.")
+        uf = mc.get("u_filter")
+        require(isinstance(uf, dict) and len(uf) > 0 and all(_number(v) for v in uf.values()), "model.u_filter",
+                uf, "must map setup names to the velocity the filters assume, e.g. {known: 0.1, unknown: 0.0}")
+        for k in uf:
+            require(isinstance(k, str) and k.isidentifier(), "model.u_filter", uf,
+                    f"setup name {k!r} must be an identifier (letters, digits, _)")
+        s.u_filter = {k: float(v) for k, v in uf.items()}
+        s.steps = _int(mc, "steps", "model.", 1)
+        s.simulations = _int(mc, "simulations", "model.", 1)
+        s.iterations_first = _int(mc, "iterations_first", "model.", 1)
+        ws = mc.get("warm_start")
+        require(isinstance(ws, bool), "model.warm_start", ws, "must be true or false")
+        s.warm_start = ws
+        return s
+
+    # ---- building -----------------------------------------------------------------------
+
+    def networks(self, seed: int):
+        """Fresh seeded conditional networks (phi, U) on the device."""
+        torch.manual_seed(seed)
+        kw = dict(width=self.net.width, blocks=self.net.blocks, activation=self.net.activation)
+        cond = self.model.obs_dim
+        phi = Potential(self.manifold, cond_dim=cond, **kw).to(self.device)
+        field = VectorField(self.manifold, cond_dim=cond, **kw).to(self.device)
+        return phi, field
+
+    def meta(self) -> dict:
+        return {"manifold": self.manifold.name, "network": dict(self.cfg["network"]),
+                "embed_dim": self.manifold.embed_dim, "tangent_dim": self.manifold.tangent_dim,
+                "cond_dim": self.model.obs_dim, "mode": self.s.mode, "model": self.s.name}
+
+    def to_device(self, data: TrainData) -> TrainData:
+        dev = self.device
+        return TrainData(p=data.p.to(dev), q=data.q.to(dev), p_cond=data.p_cond.to(dev),
+                         q_cond=data.q_cond.to(dev))
+
+
+# ---- shared pieces ----------------------------------------------------------------------
+
+def _native(x: torch.Tensor) -> np.ndarray:
+    return x.detach().cpu().numpy()
+
+
+def _weighted_resampler(points: torch.Tensor, weights: torch.Tensor, jitter=None):
+    """sample(k, generator) -> k draws of sum_i w_i delta_{p_i}, optionally spread over each grid cell."""
+    w = weights.double()
+
+    def sample(k: int, g: torch.Generator | None = None) -> torch.Tensor:
+        idx = torch.multinomial(w, k, replacement=True, generator=g)
+        z = points[idx]
+        return jitter(z, g) if jitter is not None else z
+
+    return sample
+
+
+def _s1_jitter(n_grid: int):
+    def jitter(z, g):
+        return wrap_angle(z + (torch.rand(z.shape, generator=g, dtype=z.dtype) - 0.5) * TWO_PI / n_grid)
+    return jitter
+
+
+def _se2_jitter(dx: float, ntheta: int):
+    def jitter(z, g):
+        u = torch.rand(z.shape[0], 2, generator=g, dtype=z.dtype) - 0.5
+        return torch.stack([z[:, 0] + u[:, 0] * dx, z[:, 1], wrap_angle(z[:, 2] + u[:, 1] * TWO_PI / ntheta)], -1)
+    return jitter
+
+
+def consistent_rotations(y: torch.Tensor) -> torch.Tensor:
+    """The two rotations with first column y[:3] / |y[:3]| and R22 as close to y[3] as possible: (2, 3, 3)."""
+    y = torch.as_tensor(y, dtype=torch.float64).reshape(4)
+    c1 = y[:3] / y[:3].norm().clamp_min(1e-12)
+    e2, e3 = _orthonormal_frame(c1[None])
+    amp = torch.sqrt(e2[:, 1] ** 2 + e3[:, 1] ** 2)
+    psi0 = torch.atan2(e3[:, 1], e2[:, 1])
+    delta = torch.acos((y[3] / amp.clamp_min(1e-12)).clamp(-1.0, 1.0))
+    return _rotations_from_column(c1.expand(2, 3), torch.cat([psi0 + delta, psi0 - delta]))
+
+
+def _mode_masses(manifold, x: torch.Tensor, modes: torch.Tensor, radius: float,
+                 weights: torch.Tensor | None = None) -> list[float]:
+    """Mass of the points nearest to each mode and within ``radius`` of it (geodesic distance)."""
+    x = x.double()
+    d = torch.stack([manifold.dist(x, modes[k].double().expand_as(x)) for k in range(modes.shape[0])], -1)
+    near, k = d.min(-1)
+    w = torch.full((x.shape[0],), 1.0 / x.shape[0], dtype=torch.float64) if weights is None else weights.double()
+    return [float((w * ((k == j) & (near < radius))).sum()) for j in range(modes.shape[0])]
+
+
+class _StopFlag:
+    """Turns SIGINT/SIGTERM into a flag checked between filter steps (the trainer has its own)."""
+
+    def __init__(self):
+        self.signum: int | None = None
+
+    def __call__(self, signum, frame):
+        self.signum = signum
+
+
+@contextmanager
+def _catch_signals():
+    flag = _StopFlag()
+    old = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old[sig] = signal.signal(sig, flag)
+    try:
+        yield flag
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+
+# ---- static mode ------------------------------------------------------------------------
+
+def _observation(exp: FilterExperiment):
+    """(y (m,), x_true (point) or None): model.y, or an observation of a true state drawn from the prior."""
+    if exp.s.y is not None:
+        return exp.s.y, None
+    g = _generator(exp.seed, "truth")
+    x_true = exp.model.sample_prior(1, g)
+    return exp.model.observe(x_true, g)[0], x_true[0]
+
+
+def _exact_reference(exp: FilterExperiment, y: torch.Tensor):
+    """(points, weights, resampler, extra metrics) of the exact posterior."""
+    model, ex, sensor = exp.model, exp.s.exact, exp.s.sensor
+    if sensor == "circle_range":
+        pts, w = grid_posterior_s1(model, y, ex["n_grid"])
+        return pts, w, _weighted_resampler(pts, w, _s1_jitter(ex["n_grid"])), {}
+    if sensor == "pose_range":
+        pts, w = grid_posterior_se2(model, y, ex["nx"], ex["ntheta"], model.x_low, model.x_high)
+        dx = (model.x_high - model.x_low) / ex["nx"]
+        return pts, w, _weighted_resampler(pts, w, _se2_jitter(dx, ex["ntheta"])), {}
+    if sensor == "rotation":
+        pts, w, ess = sample_posterior_so3(model, y, ex["n"], _generator(exp.seed, "exact"))
+        if ess < 20 * exp.s.n:
+            log.warning("SO(3) exact reference: ESS %.0f is small next to n=%d; raise model.exact.n", ess, exp.s.n)
+        return pts, w, _weighted_resampler(pts, w), {"exact_ess": ess, "exact_proposals": ex["n"]}
+    mean, cov = model.kalman_posterior(y)
+    g = _generator(exp.seed, "exact")
+    chol = torch.linalg.cholesky(cov)
+    pts = mean + torch.randn(ex["n"], mean.numel(), generator=g, dtype=torch.float64) @ chol.T
+    w = torch.full((ex["n"],), 1.0 / ex["n"], dtype=torch.float64)
+    return pts, w, _weighted_resampler(pts, w), {"exact_mean": mean.tolist(), "exact_cov": cov.tolist()}
+
+
+def run_static(exp: FilterExperiment, out_dir: Path) -> dict:
+    model, m, s = exp.model, exp.manifold, exp.s
+    y, x_true = _observation(exp)
+    prior = model.sample_prior(s.n, _generator(exp.seed, "particles"))
+    data = joint_training_data(model, s.n_train, _generator(exp.seed, "train"))
+
+    phi, field = exp.networks(exp.seed)
+    trainer = Trainer(m, phi, field, exp.opt, seed=exp.seed, device=exp.device)
+    trainer.meta = exp.meta()
+    ckpt = out_dir / CHECKPOINT
+    if exp.cfg.get("resume"):
+        state = load_checkpoint(ckpt, map_location=exp.device)
+        check_compatible(state.get("meta", {}), trainer.meta, ckpt)
+        if "trainer" not in state:
+            raise CheckpointError(f"{ckpt}: holds no trained networks")
+        trainer.load_state_dict(state["trainer"])
+        log.info("resumed from %s at iteration %d", ckpt, trainer.iteration)
+    log.info("%s: y = %s%s; training the conditional map on %s, %d iterations", s.name,
+             [round(v, 4) for v in y.tolist()], "" if x_true is None else f" (true state {x_true.tolist()})",
+             m, exp.opt.iterations)
+    t0 = time.perf_counter()
+    trainer.fit(exp.to_device(data), checkpoint_path=ckpt, checkpoint_every=exp.checkpoint_every)
+    wall = time.perf_counter() - t0
+
+    cmap = ConditionalMap.from_trainer(trainer)
+    ot = cmap.apply(prior.to(exp.device), y.to(exp.device)).cpu()
+    sir = sir_update(model, prior, y, _generator(exp.seed, "sir"))
+    exact, exact_w, ref, extra = _exact_reference(exp, y)
+
+    g = _generator(exp.seed, "eval")
+    ref_sample = ref(s.n, g)
+    floor = noise_floor(m, lambda k: ref(k, g), s.n, exp.floor_repeats)
+    numbers = {"model": s.name, "manifold": m.name, "y": y.tolist(),
+               "x_true": None if x_true is None else x_true.tolist(), "n": s.n}
+    for key, pts in (("ot", ot), ("sir", sir), ("prior", prior)):
+        ed = energy_distance(m, pts, ref_sample)
+        numbers[f"ed_{key}"] = ed
+        numbers[f"ed_{key}_ratio"] = ed / floor if floor > 0 else float("nan")
+    numbers["ed_floor"] = floor
+    numbers.update(extra)
+
+    modes = None
+    if s.sensor == "circle_range" and float(y[0]) > 0 and model.ell > 0:
+        modes = model.consistent_angles(float(y[0])).double()
+        numbers["consistent_angles"] = modes.tolist()
+    elif s.sensor == "rotation":
+        modes = consistent_rotations(y)
+        numbers["consistent_rotations"] = modes.tolist()
+    if modes is not None:
+        r = exp.mode_radius
+        numbers["mode_radius"] = r
+        numbers["mode_mass"] = {"ot": _mode_masses(m, ot, modes, r), "sir": _mode_masses(m, sir, modes, r),
+                                "exact": _mode_masses(m, exact, modes, r, exact_w)}
+    if s.sensor == "linear_gaussian":
+        for key, pts in (("ot", ot), ("sir", sir)):
+            numbers[f"{key}_mean"] = pts.double().mean(0).tolist()
+            numbers[f"{key}_cov"] = torch.atleast_2d(torch.cov(pts.double().T)).tolist()
+    numbers.update({"train_wall_time_s": wall, "iterations": trainer.iteration,
+                    "final_objective": trainer.history.objective[-1] if trainer.history.objective else None,
+                    "seed": exp.seed, "key_metric": numbers["ed_ot_ratio"]})
+
+    arrays = {"prior": _native(prior), "ot": _native(ot), "sir": _native(sir), "exact": _native(exact),
+              "exact_weights": _native(exact_w), "y": _native(y)}
+    if x_true is not None:
+        arrays["x_true"] = _native(x_true)
+    np.savez(out_dir / "posterior.npz", **arrays)
+    (out_dir / "metrics.json").write_text(json.dumps(numbers, indent=2) + "\n")
+    (out_dir / "history.json").write_text(json.dumps(
+        {"iteration": trainer.history.iterations, "objective": trainer.history.objective}) + "\n")
+
+    from otm.plots import filtering as fplots
+
+    if s.sensor == "circle_range":
+        fplots.plot_s1_static(out_dir, model.ell, arrays, modes, s.exact["n_grid"])
+    elif s.sensor == "pose_range":
+        h_true = None if x_true is None else float(model.h(x_true[None])[0, 0])
+        fplots.plot_se2_static(out_dir, arrays, _native(model.h(prior)[:, 0]), _native(model.h(ot)[:, 0]), h_true)
+    elif s.sensor == "rotation":
+        fplots.plot_so3_static(out_dir, arrays, _native(modes), s.plot_components or [(1, 1), (1, 2), (2, 1)])
+    elif s.sensor == "linear_gaussian" and m.dim == 1:
+        fplots.plot_linear_gaussian(out_dir, arrays, extra["exact_mean"][0], extra["exact_cov"][0][0])
+    log.info("energy distance / floor to the exact posterior: OT %.2f, SIR %.2f (prior %.2f)%s",
+             numbers["ed_ot_ratio"], numbers["ed_sir_ratio"], numbers["ed_prior_ratio"],
+             "" if modes is None else f"; mode masses OT {numbers['mode_mass']['ot']}, "
+                                      f"SIR {numbers['mode_mass']['sir']}, exact {numbers['mode_mass']['exact']}")
+    return numbers
+
+
+# ---- dynamic mode -----------------------------------------------------------------------
+
+FILTERS = ("ot", "enkf", "sir")
+
+
+def _f_origin(theta: torch.Tensor) -> torch.Tensor:
+    """f(theta) = d_S1(theta, 0)."""
+    return angle_diff(theta.double(), torch.zeros((), dtype=torch.float64)).abs()
+
+
+def _train_step(exp: FilterExperiment, phi, field, x: torch.Tensor, iterations: int, seed: int):
+    """Train the conditional map on particles x and simulated observations; returns the trainer."""
+    g = torch.Generator().manual_seed(seed)
+    y = exp.model.observe(x, g)
+    perm = torch.randperm(x.shape[0], generator=g)
+    data = exp.to_device(TrainData(p=x, q=x, p_cond=y, q_cond=y[perm]))
+    trainer = Trainer(exp.manifold, phi, field, replace(exp.opt, iterations=iterations), seed=seed,
+                      device=exp.device)
+    trainer.fit(data, progress=False)
+    return trainer
+
+
+def simulate(exp: FilterExperiment, u_filter: float, sim: int, stop: _StopFlag | None = None,
+             desc: str = "") -> dict:
+    """One simulation: truth, observations, and the three filters' particles (steps + 1, n) and errors (steps,)."""
+    s, model = exp.s, exp.model
+    gt = _generator(exp.seed, "truth", sim)
+    theta0 = float(model.sample_prior(1, gt)[0])
+    truth, obs = CircleDynamics(s.u_true, s.process_std).simulate(theta0, s.steps, model, gt)
+    filt = CircleDynamics(u_filter, s.process_std)
+    x0 = model.sample_prior(s.n, _generator(exp.seed, "particles", sim))
+    x = {k: x0.clone() for k in FILTERS}
+    gens = {k: _generator(exp.seed, k, sim) for k in FILTERS}
+    traj = {k: [x0.clone()] for k in FILTERS}
+    sq_err = {k: torch.zeros(s.steps, dtype=torch.float64) for k in FILTERS}
+    phi = field = None
+    f_true = _f_origin(truth)
+    for t in tqdm(range(s.steps), desc=desc or f"sim {sim}", unit="step", dynamic_ncols=True, leave=False):
+        for k in FILTERS:
+            x[k] = filt.propagate(x[k], gens[k])
+        fresh = phi is None or not s.warm_start
+        if fresh:
+            phi, field = exp.networks(_sub_seed(exp.seed, "networks", sim, t))
+        iters = s.iterations_first if fresh else s.iterations
+        trainer = _train_step(exp, phi, field, x["ot"], iters, _sub_seed(exp.seed, "train", sim, t))
+        x["ot"] = ConditionalMap.from_trainer(trainer).apply(x["ot"].to(exp.device), obs[t].to(exp.device)).cpu()
+        x["enkf"] = enkf_update_manifold(model, x["enkf"], obs[t], gens["enkf"])
+        x["sir"] = sir_update(model, x["sir"], obs[t], gens["sir"])
+        for k in FILTERS:
+            traj[k].append(x[k].clone())
+            sq_err[k][t] = (_f_origin(x[k]).mean() - f_true[t]) ** 2
+        if stop is not None and stop.signum is not None:
+            raise TrainingInterrupted(t, stop.signum)
+    return {"truth": torch.cat([torch.tensor([theta0]), truth]), "obs": obs[:, 0],
+            **{f"traj_{k}": torch.stack(traj[k]) for k in FILTERS},
+            **{f"sq_err_{k}": sq_err[k] for k in FILTERS}}
+
+
+def run_dynamic(exp: FilterExperiment, out_dir: Path) -> dict:
+    s = exp.s
+    ckpt = out_dir / CHECKPOINT
+    meta = {**exp.meta(), "steps": s.steps, "n": s.n, "u_true": s.u_true, "process_std": s.process_std,
+            "seed": exp.seed}
+    done: dict = {name: {} for name in s.u_filter}   # setup -> {sim index (str): results}
+    if exp.cfg.get("resume"):
+        state = load_checkpoint(ckpt)
+        check_compatible(state.get("meta", {}), meta, ckpt)
+        if "dynamic" not in state:
+            raise CheckpointError(f"{ckpt}: holds no dynamic-filter results")
+        for name, sims in state["dynamic"].items():
+            if name in done and state.get("u_filter", {}).get(name) == s.u_filter[name]:
+                done[name] = {k: v for k, v in sims.items() if int(k) < s.simulations}
+        log.info("resumed from %s: %s simulations done", ckpt, {k: len(v) for k, v in done.items()})
+
+    def save():
+        save_checkpoint(ckpt, {"meta": meta, "u_filter": dict(s.u_filter), "dynamic": done})
+
+    t0 = time.perf_counter()
+    total = len(s.u_filter) * s.simulations
+    with _catch_signals() as stop:
+        for name, u in s.u_filter.items():
+            for sim in range(s.simulations):
+                if str(sim) in done[name]:
+                    continue
+                k = sum(len(v) for v in done.values()) + 1
+                log.info("setup %s (u_filter=%g, u_true=%g): simulation %d/%d", name, u, s.u_true, sim + 1,
+                         s.simulations)
+                try:
+                    res = simulate(exp, u, sim, stop, desc=f"{name} {sim + 1}/{s.simulations} [{k}/{total}]")
+                except TrainingInterrupted as e:
+                    save()
+                    raise TrainingInterrupted(sim, e.signum) from None
+                # sim 0 keeps its trajectories for the figure; the others only their errors
+                done[name][str(sim)] = res if sim == 0 else {k2: v for k2, v in res.items() if k2.startswith("sq_err")}
+                save()
+    wall = time.perf_counter() - t0
+
+    numbers: dict = {"model": s.name, "manifold": exp.manifold.name, "steps": s.steps, "n": s.n,
+                     "simulations": s.simulations, "u_true": s.u_true, "process_std": s.process_std,
+                     "noise_std": exp.model.noise_std, "ell": exp.model.ell, "seed": exp.seed,
+                     "iterations_first": s.iterations_first, "iterations": s.iterations,
+                     "warm_start": s.warm_start, "wall_time_s": wall, "setups": {}}
+    arrays: dict = {"time": np.arange(s.steps + 1)}
+    for name, u in s.u_filter.items():
+        sims = [done[name][str(i)] for i in range(s.simulations)]
+        mse = {k: torch.stack([r[f"sq_err_{k}"] for r in sims]).mean(0) for k in FILTERS}
+        numbers["setups"][name] = {"u_filter": u, "mse": {k: v.tolist() for k, v in mse.items()},
+                                   "mse_time_avg": {k: float(v.mean()) for k, v in mse.items()}}
+        first = sims[0]
+        arrays[f"{name}_true"] = _native(first["truth"])
+        arrays[f"{name}_obs"] = _native(first["obs"])
+        for k in FILTERS:
+            arrays[f"{name}_{k}"] = _native(first[f"traj_{k}"])
+            arrays[f"{name}_mse_{k}"] = _native(mse[k])
+    numbers["key_metric"] = float(np.mean([v["mse_time_avg"]["ot"] for v in numbers["setups"].values()]))
+    np.savez(out_dir / "trajectories.npz", **arrays)
+    (out_dir / "metrics.json").write_text(json.dumps(numbers, indent=2) + "\n")
+
+    from otm.plots import filtering as fplots
+
+    fplots.plot_dynamic(out_dir, arrays, list(s.u_filter), {k: v for k, v in s.u_filter.items()}, s.u_true)
+    for name, v in numbers["setups"].items():
+        log.info("setup %s: time-averaged MSE of d(theta, 0): OT %.4f, EnKF %.4f, SIR %.4f", name,
+                 v["mse_time_avg"]["ot"], v["mse_time_avg"]["enkf"], v["mse_time_avg"]["sir"])
+    return numbers
+
+
+def run_filter(cfg, out_dir: Path) -> dict:
+    """Run (or resume) the configured filtering example in ``out_dir``; returns the metrics."""
+    exp = FilterExperiment(cfg)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if exp.threads:
+        torch.set_num_threads(exp.threads)
+    if exp.s.mode == "static":
+        return run_static(exp, out_dir)
+    return run_dynamic(exp, out_dir)

@@ -1,0 +1,31 @@
+"""Shared helpers: run `otm` as a user does, in a temporary folder."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+#: tiny sizes so a CLI run takes seconds
+TINY = ["optimizer.iterations=20", "optimizer.log_every=5", "data.n_train=256", "eval.n=200",
+        "eval.n_exact=200", "eval.n_reference=5000", "eval.floor_repeats=2", "eval.trajectory_steps=5"]
+
+
+def otm_cmd() -> list[str]:
+    return [sys.executable, "-m", "otm"]
+
+
+def run_otm(args: list[str], cwd: Path, check: bool = True, timeout: float = 300) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.run([*otm_cmd(), *args], cwd=cwd, capture_output=True, text=True, timeout=timeout, env=env)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"otm {' '.join(args)} exited {proc.returncode}\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
+    return proc
+
+
+@pytest.fixture
+def workdir(tmp_path: Path) -> Path:
+    return tmp_path

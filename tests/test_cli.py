@@ -1,0 +1,123 @@
+"""`otm` as a user runs it: subprocess, temporary folder, tiny sizes."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import TINY, otm_cmd, run_otm
+
+EXPECTED_FILES = ["checkpoint.pt", "samples.npz", "metrics.json", ".hydra/config.yaml", "train.log"]
+SHAPES = {"s1": (), "se2": (3,), "so3": (3, 3)}
+
+
+def test_top_level_help_lists_groups(workdir):
+    out = run_otm(["--help"], workdir).stdout
+    for word in ["train", "manifold", "distribution", "network", "optimizer", "so3", "s1_mixture"]:
+        assert word in out
+
+
+def test_train_help_and_cfg_job(workdir):
+    out = run_otm(["train", "--help"], workdir).stdout
+    assert "== Configuration groups ==" in out and "distribution: " in out and "s1_mixture" in out
+    cfg = run_otm(["train", "--cfg", "job", "manifold=so3"], workdir).stdout
+    assert "name: so3" in cfg and "kind: loop" in cfg
+
+
+@pytest.mark.parametrize("manifold", ["s1", "se2", "so3"])
+def test_train_writes_every_output(workdir, manifold):
+    run_dir = workdir / "run"
+    run_otm(["train", f"manifold={manifold}", *TINY, f"hydra.run.dir={run_dir}"], workdir)
+    for f in EXPECTED_FILES:
+        assert (run_dir / f).is_file(), f
+    assert list(run_dir.glob("*.png"))
+    s = np.load(run_dir / "samples.npz")
+    for key in ["source", "target", "forward", "backward"]:
+        assert s[key].shape == (200, *SHAPES[manifold])
+    assert s["trajectory"].shape == (5, 200, *SHAPES[manifold])
+    np.testing.assert_allclose(s["trajectory"][0], s["source"], atol=1e-5)
+    m = json.loads((run_dir / "metrics.json").read_text())
+    for key in ["ed_forward", "ed_forward_floor", "ed_backward", "ed_backward_floor", "cost_forward",
+                "cost_backward", "cost_exact", "cost_forward_ratio", "train_wall_time_s"]:
+        assert np.isfinite(m[key]), key
+    if manifold == "s1":
+        assert "map_rms_forward" in m and "map_rms_backward" in m
+
+
+def test_default_run_dir_is_timestamped(workdir):
+    run_otm(["train", *TINY], workdir)
+    dirs = list((workdir / "outputs").glob("*/*"))
+    assert len(dirs) == 1
+    day, clock = dirs[0].parent.name, dirs[0].name
+    time.strptime(f"{day} {clock}", "%Y-%m-%d %H-%M-%S")
+    assert (dirs[0] / "metrics.json").is_file()
+
+
+def test_seed_makes_runs_reproducible(workdir):
+    a, b, c = workdir / "a", workdir / "b", workdir / "c"
+    for d, seed in [(a, 3), (b, 3), (c, 4)]:
+        run_otm(["train", *TINY, f"seed={seed}", f"hydra.run.dir={d}"], workdir)
+    sa, sb, sc = (np.load(d / "samples.npz") for d in (a, b, c))
+    np.testing.assert_array_equal(sa["forward"], sb["forward"])
+    assert not np.array_equal(sa["forward"], sc["forward"])
+
+
+def test_sweep_runs_each_job(workdir):
+    run_otm(["train", "-m", *TINY, "seed=0,1", "hydra.sweep.dir=sweep"], workdir)
+    for job in ("0", "1"):
+        assert (workdir / "sweep" / job / "metrics.json").is_file()
+
+
+def _networks(path: Path):
+    state = torch.load(path, weights_only=True)["trainer"]
+    return {k: v for net in ("phi", "field") for k, v in ((f"{net}.{n}", t) for n, t in state[net].items())}
+
+
+def test_sigterm_then_resume_equals_uninterrupted_run(workdir):
+    args = [*TINY, "optimizer.iterations=400", "checkpoint_every=10", "optimizer.log_every=10"]
+    full = workdir / "full"
+    run_otm(["train", *args, f"hydra.run.dir={full}"], workdir)
+
+    cut = workdir / "cut"
+    proc = subprocess.Popen([*otm_cmd(), "train", *args, f"hydra.run.dir={cut}"], cwd=workdir,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while not (cut / "checkpoint.pt").exists() and time.time() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode != 0, "the run should stop on SIGTERM"
+    assert "Traceback" not in err and "resume" in err
+    stopped_at = torch.load(cut / "checkpoint.pt", weights_only=True)["trainer"]["iteration"]
+    assert 0 < stopped_at < 400
+
+    run_otm(["train", f"resume={cut}"], workdir)
+    a, b = _networks(full / "checkpoint.pt"), _networks(cut / "checkpoint.pt")
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_s1_case_1_splits_mass_both_ways(workdir):
+    """The paper's point: half of P moves clockwise, half counter-clockwise (not a rotation by pi)."""
+    run_dir = workdir / "split"
+    run_otm(["train", "manifold=s1", "optimizer.iterations=1500", "data.n_train=4000", "eval.n=1000",
+             "eval.n_reference=20000", "eval.floor_repeats=1", f"hydra.run.dir={run_dir}"], workdir)
+    s = np.load(run_dir / "samples.npz")
+    step = np.remainder(s["forward"] - s["source"] + np.pi, 2 * np.pi) - np.pi
+    clockwise = np.mean(step < 0)
+    assert 0.35 < clockwise < 0.65
+    assert np.mean(np.abs(step)) < 0.8 * np.pi  # a rotation by pi would move every point by pi
+
+
+def test_bad_value_fails_with_one_line(workdir):
+    proc = run_otm(["train", "optimizer.lr=-1"], workdir, check=False)
+    assert proc.returncode == 2
+    assert "optimizer.lr" in proc.stderr and "Traceback" not in proc.stderr
+    proc = run_otm(["train", "manifold=s1", "distribution=so3"], workdir, check=False)
+    assert proc.returncode == 2 and "distribution.manifold" in proc.stderr
