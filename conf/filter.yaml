@@ -18,7 +18,7 @@ optimizer:
   iterations: ${model.iterations}
 
 eval:
-  floor_repeats: 5     # independent pairs averaged for each energy-distance noise floor
+  repeats: 5     # independent pairs averaged for each energy-distance noise floor
   mode_radius: 0.5     # geodesic radius around a consistent state that counts as "near" it
 
 hydra:

@@ -20,7 +20,7 @@ eval:
   n: 2000              # fresh samples for the energy distances and costs
   n_exact: 2000        # sample size of the exact LP reference (manifolds without a fast solver)
   n_reference: 1000000 # sample size for a manifold's fast exact solver (S1: circle quantiles)
-  floor_repeats: 5     # independent pairs averaged for each noise floor
+  repeats: 5           # independent draws averaged for each energy distance and its noise floor
   trajectory_steps: 21
 
 hydra:

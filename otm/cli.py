@@ -39,8 +39,11 @@ def _fail(msg: str) -> None:
 
 
 def _say(level: int, msg: str) -> None:
-    """Log to the run's log file and print one line on stderr (Hydra's console log goes to stdout)."""
-    log.log(level, "%s", msg)
+    """Write msg to the run's log file and, once, as one line on stderr (not via the console log)."""
+    record = log.makeRecord(log.name, level, __file__, 0, msg, None, None)
+    for handler in logging.getLogger().handlers:
+        if isinstance(handler, logging.FileHandler):
+            handler.handle(record)
     sys.stderr.write(f"otm: {msg}\n")
 
 

@@ -51,7 +51,7 @@ class EvalSettings:
     n: int = 2000
     n_exact: int = 2000
     n_reference: int = 1_000_000
-    floor_repeats: int = 5
+    repeats: int = 5
     trajectory_steps: int = 21
 
 
@@ -77,10 +77,12 @@ def parse_optimizer(cfg: Mapping, prefix: str = "optimizer.") -> OptimizerSettin
             f"{prefix}betas", betas, "two numbers in [0, 1)")
     ema = _float(cfg, "ema_decay", prefix)
     require(0 <= ema < 1, f"{prefix}ema_decay", ema, "must be in [0, 1) (0 disables averaging)")
+    avg = _float(cfg, "average_from", prefix)
+    require(0 <= avg <= 1, f"{prefix}average_from", avg, "must be in [0, 1] (1 disables tail averaging)")
     return OptimizerSettings(
         name="adam", lr=lr, lr_final=lr_final, schedule=sched, betas=tuple(betas),
         batch_size=_int(cfg, "batch_size", prefix, 1), inner_steps=_int(cfg, "inner_steps", prefix, 1),
-        iterations=_int(cfg, "iterations", prefix, 1), ema_decay=ema,
+        iterations=_int(cfg, "iterations", prefix, 1), ema_decay=ema, average_from=avg,
         log_every=_int(cfg, "log_every", prefix, 1))
 
 
@@ -94,7 +96,7 @@ def parse_network(cfg: Mapping, prefix: str = "network.") -> NetworkSettings:
 def parse_eval(cfg: Mapping, prefix: str = "eval.") -> EvalSettings:
     return EvalSettings(n=_int(cfg, "n", prefix, 2), n_exact=_int(cfg, "n_exact", prefix, 2),
                         n_reference=_int(cfg, "n_reference", prefix, 2),
-                        floor_repeats=_int(cfg, "floor_repeats", prefix, 1),
+                        repeats=_int(cfg, "repeats", prefix, 1),
                         trajectory_steps=_int(cfg, "trajectory_steps", prefix, 2))
 
 

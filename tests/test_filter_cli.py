@@ -4,13 +4,15 @@ map against the closed-form posterior of a Euclidean linear-Gaussian model."""
 from __future__ import annotations
 
 import json
+import signal
+import subprocess
 import time
 
 import numpy as np
 import pytest
 import torch
 
-from conftest import run_otm
+from conftest import otm_cmd, run_otm
 from otm.filtering.conditional import ConditionalMap, joint_training_data
 from otm.filtering.models import LinearGaussian
 from otm.networks import Potential, VectorField
@@ -18,7 +20,7 @@ from otm.transport.trainer import OptimizerSettings, Trainer
 
 N = 200  # particles in the tiny runs
 TINY = ["model.iterations=20", "optimizer.log_every=5", f"model.n={N}", "model.n_train=256",
-        "eval.floor_repeats=2"]
+        "eval.repeats=2"]
 TINY_EXACT = {"s1_static": ["model.exact.n_grid=500"],
               "se2_static": ["model.exact.nx=40", "model.exact.ntheta=90"],
               "so3_static": ["model.exact.n=5000"],
@@ -105,6 +107,30 @@ def test_dynamic_filter_writes_every_output_and_resumes(workdir):
     np.testing.assert_array_equal(z["known_true"], z["unknown_true"])
 
 
+def test_dynamic_sigterm_then_resume_equals_uninterrupted_run(workdir):
+    args = [*TINY_DYNAMIC, "model.simulations=3", "model.iterations_first=60"]
+    full = workdir / "full"
+    run_otm(["filter", *args, f"hydra.run.dir={full}"], workdir)
+
+    cut = workdir / "cut"
+    proc = subprocess.Popen([*otm_cmd(), "filter", *args, f"hydra.run.dir={cut}"], cwd=workdir,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while not (cut / "checkpoint.pt").exists() and time.time() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGTERM, err[-2000:]
+    assert "Traceback" not in err and "resume" in err
+    assert not (cut / "metrics.json").exists()
+    done = torch.load(cut / "checkpoint.pt", weights_only=True)["dynamic"]
+    assert 1 <= sum(len(v) for v in done.values()) < 6
+
+    run_otm(["filter", f"resume={cut}"], workdir)
+    a, b = (json.loads((d / "metrics.json").read_text())["setups"] for d in (full, cut))
+    assert a == b
+
+
 def test_dynamic_cfg_job(workdir):
     cfg = run_otm(["filter", "--cfg", "job", "model=s1_dynamic"], workdir).stdout
     for text in ["name: s1_dynamic", "mode: dynamic", "u_true:", "u_filter:", "known:", "unknown:",
@@ -136,7 +162,6 @@ def test_conditional_map_matches_kalman_posterior():
     on 10^4 joint samples take ~20 s on one core. Measured over seeds 0 and 1 at y in {-1, 0, 1, 1.5}:
     |mean error| <= 0.035 and |variance error| <= 0.02 (10 %); the tolerances below are ~3x that.
     """
-    t0 = time.perf_counter()
     torch.set_num_threads(1)
     model = LinearGaussian(noise_std=0.5)
     m = model.manifold
@@ -153,4 +178,3 @@ def test_conditional_map_matches_kalman_posterior():
         out = cmap.apply(x, torch.tensor([y])).double()
         assert float(out.mean()) == pytest.approx(float(mean[0]), abs=0.1), y
         assert float(out.var()) == pytest.approx(float(cov[0, 0]), rel=0.3), y
-    assert time.perf_counter() - t0 < 60

@@ -103,3 +103,17 @@ def test_checkpoint_refuses_code_and_garbage(tmp_path):
     junk.write_bytes(junk.read_bytes()[:20])
     with pytest.raises(CheckpointError):
         load_checkpoint(junk)
+
+
+def test_tail_average_is_the_mean_of_the_last_iterates():
+    m = Circle()
+    tr, data = make(m, iterations=10, average_from=0.6)
+    seen = []
+    for _ in range(10):
+        tr.step(data)
+        tr.iteration += 1
+        if tr.iteration > 6:
+            seen.append(torch.cat([p.detach().flatten().clone() for p in tr.phi.parameters()]))
+    avg = torch.cat([p.flatten() for p in tr.eval_networks[0].parameters()])
+    assert tr.ema[0].count == 4
+    assert torch.allclose(avg, torch.stack(seen).mean(0), atol=1e-6)

@@ -7,5 +7,6 @@ betas: [0.9, 0.999]
 batch_size: 64
 inner_steps: 10       # U-steps per phi-step
 iterations: 5000      # outer (phi) iterations
-ema_decay: 0.0        # weight averaging of phi and U for evaluation; 0 disables
+ema_decay: 0.0        # exponential averaging of phi and U weights for evaluation; 0 disables
+average_from: 1.0     # uniform averaging of the iterates after this fraction of the run; 1 disables
 log_every: 50

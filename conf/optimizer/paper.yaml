@@ -8,4 +8,5 @@ batch_size: 64
 inner_steps: 10
 iterations: 5000
 ema_decay: 0.0
+average_from: 1.0
 log_every: 50

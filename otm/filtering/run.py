@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import signal
 import threading
 import time
@@ -27,7 +26,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from otm.config import (ConfigError, parse_device, parse_manifold, parse_network, parse_optimizer,
+from otm.config import (parse_device, parse_manifold, parse_network, parse_optimizer,
                         require, to_container, _float, _int)
 from otm.filtering.conditional import ConditionalMap, joint_training_data
 from otm.filtering.enkf import enkf_update_manifold
@@ -138,7 +137,7 @@ class FilterExperiment:
         self.threads = _int(c, "threads", "", 0)
         self.checkpoint_every = _int(c, "checkpoint_every", "", 0)
         ev = c.get("eval") or {}
-        self.floor_repeats = _int(ev, "floor_repeats", "eval.", 1)
+        self.repeats = _int(ev, "repeats", "eval.", 1)
         self.mode_radius = _float(ev, "mode_radius", "eval.", positive=True)
         self.s = self._parse_settings(mc, mode, sensor)
 
@@ -383,7 +382,7 @@ def run_static(exp: FilterExperiment, out_dir: Path) -> dict:
 
     g = _generator(exp.seed, "eval")
     ref_sample = ref(s.n, g)
-    floor = noise_floor(m, lambda k: ref(k, g), s.n, exp.floor_repeats)
+    floor = noise_floor(m, lambda k: ref(k, g), s.n, exp.repeats)
     numbers = {"model": s.name, "manifold": m.name, "y": y.tolist(),
                "x_true": None if x_true is None else x_true.tolist(), "n": s.n}
     for key, pts in (("ot", ot), ("sir", sir), ("prior", prior)):
@@ -462,9 +461,28 @@ def _train_step(exp: FilterExperiment, phi, field, x: torch.Tensor, iterations: 
     return trainer
 
 
+@contextmanager
+def _quiet(name: str):
+    """Raise a logger to WARNING for the duration (the trainer's per-fit line, once per step, is noise here)."""
+    logger = logging.getLogger(name)
+    old = logger.level
+    logger.setLevel(logging.WARNING)
+    try:
+        yield
+    finally:
+        logger.setLevel(old)
+
+
 def simulate(exp: FilterExperiment, u_filter: float, sim: int, stop: _StopFlag | None = None,
              desc: str = "") -> dict:
-    """One simulation: truth, observations, and the three filters' particles (steps + 1, n) and errors (steps,)."""
+    """One simulation: truth, observations, and the three filters' particles (steps + 1, n) and errors (steps,).
+
+    Every filter starts from the same prior particles and sees the same observations; the truth
+    moves with ``model.u_true``, the filters propagate with ``u_filter``. The OT filter trains the
+    conditional map at every step on its own particles paired with simulated observations,
+    warm-started from the previous step's networks (``model.warm_start``), and applies it at the
+    real observation.
+    """
     s, model = exp.s, exp.model
     gt = _generator(exp.seed, "truth", sim)
     theta0 = float(model.sample_prior(1, gt)[0])
@@ -475,24 +493,28 @@ def simulate(exp: FilterExperiment, u_filter: float, sim: int, stop: _StopFlag |
     gens = {k: _generator(exp.seed, k, sim) for k in FILTERS}
     traj = {k: [x0.clone()] for k in FILTERS}
     sq_err = {k: torch.zeros(s.steps, dtype=torch.float64) for k in FILTERS}
-    phi = field = None
     f_true = _f_origin(truth)
-    for t in tqdm(range(s.steps), desc=desc or f"sim {sim}", unit="step", dynamic_ncols=True, leave=False):
-        for k in FILTERS:
-            x[k] = filt.propagate(x[k], gens[k])
-        fresh = phi is None or not s.warm_start
-        if fresh:
-            phi, field = exp.networks(_sub_seed(exp.seed, "networks", sim, t))
-        iters = s.iterations_first if fresh else s.iterations
-        trainer = _train_step(exp, phi, field, x["ot"], iters, _sub_seed(exp.seed, "train", sim, t))
-        x["ot"] = ConditionalMap.from_trainer(trainer).apply(x["ot"].to(exp.device), obs[t].to(exp.device)).cpu()
-        x["enkf"] = enkf_update_manifold(model, x["enkf"], obs[t], gens["enkf"])
-        x["sir"] = sir_update(model, x["sir"], obs[t], gens["sir"])
-        for k in FILTERS:
-            traj[k].append(x[k].clone())
-            sq_err[k][t] = (_f_origin(x[k]).mean() - f_true[t]) ** 2
-        if stop is not None and stop.signum is not None:
-            raise TrainingInterrupted(t, stop.signum)
+    phi = field = None
+    with _quiet("otm.transport.trainer"):
+        for t in tqdm(range(s.steps), desc=desc or f"sim {sim}", unit="step", dynamic_ncols=True, leave=False):
+            for k in FILTERS:
+                x[k] = filt.propagate(x[k], gens[k])
+            fresh = phi is None or not s.warm_start
+            if fresh:
+                phi, field = exp.networks(_sub_seed(exp.seed, "networks", sim, t))
+            iters = s.iterations_first if fresh else s.iterations
+            trainer = _train_step(exp, phi, field, x["ot"], iters, _sub_seed(exp.seed, "train", sim, t))
+            x["ot"] = ConditionalMap.from_trainer(trainer).apply(x["ot"].to(exp.device),
+                                                                 obs[t].to(exp.device)).cpu()
+            x["enkf"] = enkf_update_manifold(model, x["enkf"], obs[t], gens["enkf"])
+            x["sir"] = sir_update(model, x["sir"], obs[t], gens["sir"])
+            for k in FILTERS:
+                traj[k].append(x[k].clone())
+                sq_err[k][t] = (_f_origin(x[k]).mean() - f_true[t]) ** 2
+            log.debug("sim %d step %d: theta %.3f, y %.3f, squared errors %s", sim, t, float(truth[t]),
+                      float(obs[t, 0]), {k: round(float(sq_err[k][t]), 5) for k in FILTERS})
+            if stop is not None and stop.signum is not None:
+                raise TrainingInterrupted(t, stop.signum)
     return {"truth": torch.cat([torch.tensor([theta0]), truth]), "obs": obs[:, 0],
             **{f"traj_{k}": torch.stack(traj[k]) for k in FILTERS},
             **{f"sq_err_{k}": sq_err[k] for k in FILTERS}}
@@ -501,8 +523,9 @@ def simulate(exp: FilterExperiment, u_filter: float, sim: int, stop: _StopFlag |
 def run_dynamic(exp: FilterExperiment, out_dir: Path) -> dict:
     s = exp.s
     ckpt = out_dir / CHECKPOINT
-    meta = {**exp.meta(), "steps": s.steps, "n": s.n, "u_true": s.u_true, "process_std": s.process_std,
-            "seed": exp.seed}
+    # everything the finished simulations depend on; more simulations or other setups may be added
+    model_cfg = {k: v for k, v in exp.cfg["model"].items() if k not in ("simulations", "u_filter")}
+    meta = {**exp.meta(), "seed": exp.seed, "model_config": model_cfg, "optimizer": dict(exp.cfg["optimizer"])}
     done: dict = {name: {} for name in s.u_filter}   # setup -> {sim index (str): results}
     if exp.cfg.get("resume"):
         state = load_checkpoint(ckpt)
@@ -529,9 +552,9 @@ def run_dynamic(exp: FilterExperiment, out_dir: Path) -> dict:
                          s.simulations)
                 try:
                     res = simulate(exp, u, sim, stop, desc=f"{name} {sim + 1}/{s.simulations} [{k}/{total}]")
-                except TrainingInterrupted as e:
+                except TrainingInterrupted:
                     save()
-                    raise TrainingInterrupted(sim, e.signum) from None
+                    raise
                 # sim 0 keeps its trajectories for the figure; the others only their errors
                 done[name][str(sim)] = res if sim == 0 else {k2: v for k2, v in res.items() if k2.startswith("sq_err")}
                 save()

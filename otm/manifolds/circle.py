@@ -17,6 +17,12 @@ def wrap_angle(a: torch.Tensor) -> torch.Tensor:
     return torch.remainder(a, TWO_PI)
 
 
+def check_angles(a: torch.Tensor, atol: float, what: str = "angles") -> str | None:
+    """None if every angle lies in [0, 2pi) up to atol, else the reason with the first bad row."""
+    bad = torch.nonzero((a < -atol) | (a > TWO_PI + atol))
+    return f"row {int(bad[0, 0])}: {what} outside [0, 2pi)" if len(bad) else None
+
+
 def angle_diff(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """Signed shortest difference a - b in [-pi, pi)."""
     return torch.remainder(a - b + math.pi, TWO_PI) - math.pi
@@ -62,10 +68,7 @@ class Circle(Manifold):
         return wrap_angle(z)
 
     def validate_points(self, z, atol=1e-4):
-        reason = super().validate_points(z, atol)
-        if reason is None and ((z < -atol) | (z > TWO_PI + atol)).any():
-            return "angles outside [0, 2pi)"
-        return reason
+        return super().validate_points(z, atol) or check_angles(z.reshape(-1, 1), atol)
 
     def chordal_pair_sum(self, a: torch.Tensor, b: torch.Tensor) -> float:
         """sum_ij |e^{i a_i} - e^{i b_j}| = sum_ij 2 |sin((a_i - b_j) / 2)| in O((n + m) log m).

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 
 from otm.manifolds.base import Manifold
-from otm.manifolds.circle import TWO_PI, angle_diff, wrap_angle
+from otm.manifolds.circle import TWO_PI, angle_diff, check_angles, wrap_angle
 
 
 class SE2(Manifold):
@@ -51,7 +51,4 @@ class SE2(Manifold):
         return torch.cat([z[..., :2], wrap_angle(z[..., 2:])], dim=-1)
 
     def validate_points(self, z, atol=1e-4):
-        reason = super().validate_points(z, atol)
-        if reason is None and ((z[:, 2] < -atol) | (z[:, 2] > TWO_PI + atol)).any():
-            return "headings outside [0, 2pi)"
-        return reason
+        return super().validate_points(z, atol) or check_angles(z[:, 2:], atol, "headings")

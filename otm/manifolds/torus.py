@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 
 from otm.manifolds.base import Manifold
-from otm.manifolds.circle import TWO_PI, angle_diff, wrap_angle
+from otm.manifolds.circle import TWO_PI, angle_diff, check_angles, wrap_angle
 
 
 class Torus(Manifold):
@@ -53,10 +53,7 @@ class Torus(Manifold):
         return wrap_angle(z)
 
     def validate_points(self, z, atol=1e-4):
-        reason = super().validate_points(z, atol)
-        if reason is None and ((z < -atol) | (z > TWO_PI + atol)).any():
-            return "angles outside [0, 2pi)"
-        return reason
+        return super().validate_points(z, atol) or check_angles(z, atol)
 
     def __repr__(self):
         return f"Torus(dim={self.dim})"

@@ -14,7 +14,8 @@ from matplotlib.lines import Line2D
 
 from otm.plots.kde import TWO_PI, von_mises_kde
 from otm.plots.transport import (MAX_ARROWS, MAX_KDE_SAMPLES, P_COLOR, Q_COLOR, _angle_axis, _arrow_handle,
-                                 _figure, _legend_below, _quiver, _rlabel, _rng, _save, _subsample)
+                                 _figure, _legend_below, _quiver, _rlabel, _rng, _save, _subsample, _unwrap,
+                                 _wrapped_polyline)
 
 PRIOR_COLOR = P_COLOR          # blue: the prior
 OT_COLOR = Q_COLOR             # red: the OT posterior
@@ -68,8 +69,7 @@ def plot_s1_static(out_dir: Path, ell: float, arrays: dict, modes, n_grid: int, 
                               label=rf"true heading $\theta$ = {th:.3f}, distance h = {r:.3f}"))
     ax.plot(*robot, "ko", ms=8, zorder=5)
     ax.plot([0.0], [0.0], "+", color="0.5")
-    ax.set_xticks([])
-    ax.set_yticks([])
+    ax.set_axis_off()
     _legend_below(ax, handles, ncol=1)
     paths.append(_save(fig, out_dir, "setup.png"))
 
@@ -211,6 +211,7 @@ def plot_dynamic(out_dir: Path, arrays: dict, setups: list[str], u_filter: dict,
     axes = np.atleast_2d(fig.subplots(len(setups), len(filters), sharex=True, sharey=True))
     for r, name in enumerate(setups):
         truth = np.asarray(arrays[f"{name}_true"], dtype=np.float64)
+        line_t, line_y = _wrapped_polyline(t.astype(np.float64), _unwrap(truth))  # breaks at 0 / 2pi
         for c, k in enumerate(filters):
             ax = axes[r, c]
             x = np.asarray(arrays[f"{name}_{k}"], dtype=np.float64)
@@ -218,7 +219,8 @@ def plot_dynamic(out_dir: Path, arrays: dict, setups: list[str], u_filter: dict,
             tt = np.broadcast_to(t[:, None], (t.size, idx.size))
             label, color = FILTER_STYLE[k]
             ax.scatter(tt.ravel(), x[:, idx].ravel(), s=2, color=color, alpha=0.25, linewidths=0, rasterized=True)
-            ax.plot(t, truth, color="k", lw=1.4, marker=".", ms=3)
+            ax.plot(line_t, line_y, color="k", lw=1.4)
+            ax.plot(t, truth, color="k", ls="none", marker=".", ms=3)
             ax.set_ylim(0.0, TWO_PI)
             _angle_axis(ax.yaxis, r"$\theta_t$" if c == 0 else "")
             ax.set_title(f"{label}, {name} (u_filter={u_filter[name]:g}, u={u_true:g})", fontsize="medium")

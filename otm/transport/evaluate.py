@@ -31,10 +31,15 @@ def evaluate_transport(manifold: Manifold, tmap: TransportMap, source: Distribut
     traj = tmap.trajectory(src, t)
 
     out: dict[str, float | str] = {}
-    out["ed_forward"] = metrics.energy_distance(manifold, fwd, draw(target, n))
-    out["ed_backward"] = metrics.energy_distance(manifold, bwd, draw(source, n))
-    out["ed_forward_floor"] = metrics.noise_floor(manifold, lambda k: draw(target, k), n, settings.floor_repeats)
-    out["ed_backward_floor"] = metrics.noise_floor(manifold, lambda k: draw(source, k), n, settings.floor_repeats)
+    # One energy distance at n = 2000 scatters by about +-70% around its mean (a weighted
+    # chi-square); averaging `repeats` independent draws, as for the floor, makes the ratio stable.
+    r = settings.repeats
+    out["ed_forward"] = sum(metrics.energy_distance(manifold, tmap.forward(draw(source, n)) if i else fwd,
+                                                    draw(target, n)) for i in range(r)) / r
+    out["ed_backward"] = sum(metrics.energy_distance(manifold, tmap.backward(draw(target, n)) if i else bwd,
+                                                     draw(source, n)) for i in range(r)) / r
+    out["ed_forward_floor"] = metrics.noise_floor(manifold, lambda k: draw(target, k), n, r)
+    out["ed_backward_floor"] = metrics.noise_floor(manifold, lambda k: draw(source, k), n, r)
     out["ed_forward_ratio"] = out["ed_forward"] / out["ed_forward_floor"]
     out["ed_backward_ratio"] = out["ed_backward"] / out["ed_backward_floor"]
     out["cost_forward"] = metrics.transport_cost(manifold, src, fwd)

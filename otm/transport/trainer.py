@@ -34,7 +34,8 @@ class OptimizerSettings:
     batch_size: int = 64
     inner_steps: int = 10
     iterations: int = 5000
-    ema_decay: float = 0.0  # 0 disables averaging of the networks' weights
+    ema_decay: float = 0.0  # exponential averaging of the weights for evaluation; 0 disables
+    average_from: float = 1.0  # uniform (Polyak) averaging over the iterations after this fraction; 1 disables
     log_every: int = 50
 
     def lr_factor(self, k: int) -> float:
@@ -64,16 +65,23 @@ class NumericalFault(Exception):
         self.iteration = iteration
 
 
-class _EMA:
-    """Exponential moving average of a module's parameters (an evaluation copy)."""
+class _Average:
+    """Running average of a module's parameters (an evaluation copy).
+
+    ``decay > 0``: exponential moving average; ``decay == 0``: uniform average of every
+    update since the first (Polyak-Ruppert tail averaging when updates start late).
+    """
 
     def __init__(self, module: torch.nn.Module, decay: float):
         self.decay = decay
+        self.count = 0
         self.module = copy.deepcopy(module).requires_grad_(False)
 
     @torch.no_grad()
     def update(self, module: torch.nn.Module) -> None:
-        torch._foreach_lerp_(list(self.module.parameters()), list(module.parameters()), 1.0 - self.decay)
+        self.count += 1
+        weight = 1.0 / self.count if self.decay == 0 else 1.0 - self.decay
+        torch._foreach_lerp_(list(self.module.parameters()), list(module.parameters()), weight)
 
 
 @dataclass
@@ -103,8 +111,10 @@ class Trainer:
         self.opt_field = torch.optim.Adam(field.parameters(), lr=settings.lr, betas=tuple(settings.betas))
         self.scheds = [torch.optim.lr_scheduler.LambdaLR(o, settings.lr_factor)
                        for o in (self.opt_phi, self.opt_field)]
-        self.ema = ([_EMA(phi, settings.ema_decay), _EMA(field, settings.ema_decay)]
-                    if settings.ema_decay > 0 else None)
+        averaging = settings.ema_decay > 0 or settings.average_from < 1.0
+        self.ema = [_Average(phi, settings.ema_decay), _Average(field, settings.ema_decay)] if averaging else None
+        self._average_start = (int(settings.average_from * settings.iterations)
+                               if settings.ema_decay == 0 else 0)
         self.generator = torch.Generator(device=self.device).manual_seed(int(seed))
         self.iteration = 0
         self.history = History()
@@ -116,8 +126,8 @@ class Trainer:
 
     @property
     def eval_networks(self) -> tuple[torch.nn.Module, torch.nn.Module]:
-        """(phi, U) used for the maps: the weight averages when enabled."""
-        if self.ema is not None:
+        """(phi, U) used for the maps: the weight averages when enabled and started."""
+        if self.ema is not None and self.ema[0].count > 0:
             return self.ema[0].module, self.ema[1].module
         return self.phi, self.field
 
@@ -132,6 +142,7 @@ class Trainer:
             "opt_field": self.opt_field.state_dict(),
             "scheds": [s.state_dict() for s in self.scheds],
             "ema": [e.module.state_dict() for e in self.ema] if self.ema else None,
+            "ema_count": self.ema[0].count if self.ema else 0,
             "generator": self.generator.get_state(),
             "history": {"iterations": self.history.iterations, "objective": self.history.objective},
         }
@@ -147,6 +158,7 @@ class Trainer:
         if self.ema and state.get("ema"):
             for e, sd in zip(self.ema, state["ema"]):
                 e.module.load_state_dict(sd)
+                e.count = int(state.get("ema_count", 0))
         self.generator.set_state(state["generator"].cpu() if self.device.type == "cpu" else state["generator"])
         self.history = History(list(state["history"]["iterations"]), list(state["history"]["objective"]))
 
@@ -180,7 +192,7 @@ class Trainer:
         self.opt_phi.step()
         for sched in self.scheds:
             sched.step()
-        if self.ema is not None:
+        if self.ema is not None and self.iteration >= self._average_start:
             self.ema[0].update(self.phi)
             self.ema[1].update(self.field)
         return (cost - loss_phi).detach()
@@ -189,8 +201,9 @@ class Trainer:
         self._stop_signal = signum
 
     def fit(self, data: TrainData, checkpoint_path: Path | None = None, checkpoint_every: int = 0,
-            progress: bool = True, on_checkpoint: Callable[[], None] | None = None) -> History:
-        """Train up to ``settings.iterations`` outer iterations, resuming from ``self.iteration``.
+            progress: bool = True, on_checkpoint: Callable[[], None] | None = None,
+            until: int | None = None) -> History:
+        """Train up to ``until`` (default ``settings.iterations``) outer iterations from ``self.iteration``.
 
         SIGINT/SIGTERM finish the current iteration, write the checkpoint and raise
         :class:`TrainingInterrupted`; a non-finite objective raises :class:`NumericalFault`
@@ -205,15 +218,16 @@ class Trainer:
         acc = torch.zeros((), device=self.device)
         n_acc = 0
         t0 = time.perf_counter()
-        bar = tqdm(total=s.iterations, initial=self.iteration, disable=not progress,
+        stop = s.iterations if until is None else min(int(until), s.iterations)
+        bar = tqdm(total=stop, initial=self.iteration, disable=not progress,
                    desc="train", unit="it", dynamic_ncols=True, mininterval=0.5)
         try:
-            while self.iteration < s.iterations:
+            while self.iteration < stop:
                 acc += self.step(data)
                 n_acc += 1
                 self.iteration += 1
                 bar.update(1)
-                last = self.iteration == s.iterations
+                last = self.iteration == stop
                 if self.iteration % s.log_every == 0 or last:
                     value = float(acc) / n_acc  # the only host sync of the loop
                     acc.zero_()
@@ -237,7 +251,7 @@ class Trainer:
             bar.close()
             for sig, handler in old.items():
                 signal.signal(sig, handler)
-        log.info("trained %d iterations in %.1f s", s.iterations, time.perf_counter() - t0)
+        log.info("trained to iteration %d in %.1f s", self.iteration, time.perf_counter() - t0)
         return self.history
 
     def _params_finite(self) -> bool:
