@@ -44,6 +44,7 @@ class NetworkSettings:
     width: int = 32
     blocks: int = 2
     activation: str = "celu"
+    zero_init: bool = False
 
 
 @dataclass
@@ -77,20 +78,25 @@ def parse_optimizer(cfg: Mapping, prefix: str = "optimizer.") -> OptimizerSettin
             f"{prefix}betas", betas, "two numbers in [0, 1)")
     ema = _float(cfg, "ema_decay", prefix)
     require(0 <= ema < 1, f"{prefix}ema_decay", ema, "must be in [0, 1) (0 disables averaging)")
+    sel_from = _float(cfg, "select_from", prefix)
+    require(0 <= sel_from <= 1, f"{prefix}select_from", sel_from, "must be in [0, 1]")
     avg = _float(cfg, "average_from", prefix)
     require(0 <= avg <= 1, f"{prefix}average_from", avg, "must be in [0, 1] (1 disables tail averaging)")
     return OptimizerSettings(
         name="adam", lr=lr, lr_final=lr_final, schedule=sched, betas=tuple(betas),
         batch_size=_int(cfg, "batch_size", prefix, 1), inner_steps=_int(cfg, "inner_steps", prefix, 1),
         iterations=_int(cfg, "iterations", prefix, 1), ema_decay=ema, average_from=avg,
+        select_every=_int(cfg, "select_every", prefix, 0), select_from=sel_from,
         log_every=_int(cfg, "log_every", prefix, 1))
 
 
 def parse_network(cfg: Mapping, prefix: str = "network.") -> NetworkSettings:
     act = cfg.get("activation")
     require(act in ACTIVATIONS, f"{prefix}activation", act, f"allowed: {', '.join(ACTIVATIONS)}")
+    zero = cfg.get("zero_init", False)
+    require(isinstance(zero, bool), f"{prefix}zero_init", zero, "must be true or false")
     return NetworkSettings(width=_int(cfg, "width", prefix, 1), blocks=_int(cfg, "blocks", prefix, 0),
-                           activation=act)
+                           activation=act, zero_init=zero)
 
 
 def parse_eval(cfg: Mapping, prefix: str = "eval.") -> EvalSettings:

@@ -117,3 +117,21 @@ def test_tail_average_is_the_mean_of_the_last_iterates():
     avg = torch.cat([p.flatten() for p in tr.eval_networks[0].parameters()])
     assert tr.ema[0].count == 4
     assert torch.allclose(avg, torch.stack(seen).mean(0), atol=1e-6)
+
+
+def test_selection_keeps_the_best_scoring_iterate(tmp_path):
+    m = Circle()
+    tr, data = make(m, iterations=20, select_every=5, select_from=0.0)
+    scores = iter([3.0, 1.0, 2.0, 5.0])
+    snapshots = {}
+
+    def score(phi, field):
+        snapshots[tr.iteration] = params(tr)
+        return next(scores)
+
+    tr.fit(data, progress=False, score_fn=score, checkpoint_path=tmp_path / "c.pt")
+    assert tr.best["iteration"] == 10 and tr.best["score"] == 1.0
+    phi, field = tr.selected_networks()
+    kept = torch.cat([p.detach().flatten() for p in (*phi.parameters(), *field.parameters())])
+    assert torch.equal(kept, snapshots[10])
+    assert load_checkpoint(tmp_path / "c.pt")["trainer"]["best"]["iteration"] == 10

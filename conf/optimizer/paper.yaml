@@ -9,4 +9,6 @@ inner_steps: 10
 iterations: 5000
 ema_decay: 0.0
 average_from: 1.0
+select_every: 0
+select_from: 0.5
 log_every: 50

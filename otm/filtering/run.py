@@ -224,7 +224,8 @@ class FilterExperiment:
     def networks(self, seed: int):
         """Fresh seeded conditional networks (phi, U) on the device."""
         torch.manual_seed(seed)
-        kw = dict(width=self.net.width, blocks=self.net.blocks, activation=self.net.activation)
+        kw = dict(width=self.net.width, blocks=self.net.blocks, activation=self.net.activation,
+                  zero_init=self.net.zero_init)
         cond = self.model.obs_dim
         phi = Potential(self.manifold, cond_dim=cond, **kw).to(self.device)
         field = VectorField(self.manifold, cond_dim=cond, **kw).to(self.device)

@@ -33,7 +33,7 @@ class ResidualMLP(nn.Module):
     """in -> width -> residual blocks -> out."""
 
     def __init__(self, in_dim: int, out_dim: int, width: int = 32, blocks: int = 2,
-                 activation: str = "celu"):
+                 activation: str = "celu", zero_init: bool = False):
         super().__init__()
         if activation not in ACTIVATIONS:
             raise ValueError(f"network.activation={activation!r}: unknown, allowed: {', '.join(ACTIVATIONS)}")
@@ -41,6 +41,11 @@ class ResidualMLP(nn.Module):
         self.act = ACTIVATIONS[activation]()
         self.blocks = nn.Sequential(*[ResidualBlock(width, activation) for _ in range(blocks)])
         self.out = nn.Linear(width, out_dim)
+        if zero_init:
+            # start from phi = 0, U = 0 (the identity map) instead of a random field the
+            # max-min game must first unlearn
+            nn.init.zeros_(self.out.weight)
+            nn.init.zeros_(self.out.bias)
 
     def forward(self, x):
         return self.out(self.act(self.blocks(self.act(self.inp(x)))))

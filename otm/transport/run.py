@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from otm import metrics
 from otm.config import (ConfigError, parse_device, parse_eval, parse_manifold, parse_network,
                         parse_optimizer, require, to_container, _int)
 from otm.distributions import DistributionConfigError, build_distribution
@@ -57,7 +58,8 @@ class TransportExperiment:
         if self.threads:
             torch.set_num_threads(self.threads)
         torch.manual_seed(self.seed)
-        kw = dict(width=self.net.width, blocks=self.net.blocks, activation=self.net.activation)
+        kw = dict(width=self.net.width, blocks=self.net.blocks, activation=self.net.activation,
+                  zero_init=self.net.zero_init)
         phi = Potential(self.manifold, **kw).to(self.device)
         field = VectorField(self.manifold, **kw).to(self.device)
         trainer = Trainer(self.manifold, phi, field, self.opt, seed=self.seed, device=self.device)
@@ -67,6 +69,25 @@ class TransportExperiment:
         data = TrainData(p=self.source.sample(self.n_train, g).to(self.device),
                          q=self.target.sample(self.n_train, g).to(self.device))
         return trainer, data
+
+
+def held_out_score(exp: TransportExperiment):
+    """score(phi, U) = ED(T(P'), Q') / floor + ED(T^-1(Q'), P') / floor on fixed held-out samples.
+
+    The held-out sets come from their own seed, independent of training and final evaluation.
+    """
+    g = torch.Generator().manual_seed(exp.seed + 2)
+    n, m, dev = exp.eval.n, exp.manifold, exp.device
+    p_val, q_val = exp.source.sample(n, g).to(dev), exp.target.sample(n, g).to(dev)
+    floor_q = metrics.noise_floor(m, lambda k: exp.target.sample(k, g).to(dev), n, exp.eval.repeats)
+    floor_p = metrics.noise_floor(m, lambda k: exp.source.sample(k, g).to(dev), n, exp.eval.repeats)
+
+    def score(phi, field) -> float:
+        tmap = TransportMap(m, phi, field)
+        return (metrics.energy_distance(m, tmap.forward(p_val), q_val) / floor_q
+                + metrics.energy_distance(m, tmap.backward(q_val), p_val) / floor_p)
+
+    return score
 
 
 def check_compatible(meta: dict, expected: dict, path: Path) -> None:
@@ -90,14 +111,19 @@ def run_training(cfg, out_dir: Path) -> dict:
     log.info("training %s -> %s on %s, %d iterations", exp.cfg["distribution"]["source"].get("kind"),
              exp.cfg["distribution"]["target"].get("kind"), exp.manifold, exp.opt.iterations)
     t0 = time.perf_counter()
-    trainer.fit(data, checkpoint_path=ckpt, checkpoint_every=exp.checkpoint_every)
+    score_fn = held_out_score(exp) if exp.opt.select_every else None
+    trainer.fit(data, checkpoint_path=ckpt, checkpoint_every=exp.checkpoint_every, score_fn=score_fn)
     wall = time.perf_counter() - t0
 
-    phi, field = trainer.eval_networks
+    phi, field = trainer.selected_networks()
+    if trainer.best is not None:
+        log.info("kept the iterate of iteration %d (held-out score %.2f)", trainer.best["iteration"],
+                 trainer.best["score"])
     tmap = TransportMap(exp.manifold, phi.eval(), field.eval())
     g = torch.Generator().manual_seed(exp.seed + 1)
     samples, numbers = evaluate_transport(exp.manifold, tmap, exp.source, exp.target, exp.eval, g, exp.device)
     numbers.update({"train_wall_time_s": wall, "iterations": trainer.iteration,
+                    "selected_iteration": trainer.best["iteration"] if trainer.best else trainer.iteration,
                     "final_objective": trainer.history.objective[-1] if trainer.history.objective else None,
                     "seed": exp.seed, "manifold": exp.manifold.name})
     np.savez(out_dir / "samples.npz", **samples)

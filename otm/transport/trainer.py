@@ -36,6 +36,8 @@ class OptimizerSettings:
     iterations: int = 5000
     ema_decay: float = 0.0  # exponential averaging of the weights for evaluation; 0 disables
     average_from: float = 1.0  # uniform (Polyak) averaging over the iterations after this fraction; 1 disables
+    select_every: int = 0  # score held-out samples every this many iterations and keep the best; 0 disables
+    select_from: float = 0.5  # ... starting at this fraction of the run
     log_every: int = 50
 
     def lr_factor(self, k: int) -> float:
@@ -119,6 +121,8 @@ class Trainer:
         self.iteration = 0
         self.history = History()
         self._stop_signal: int | None = None
+        #: best (phi, U) by the held-out score, when selection is enabled
+        self.best: dict | None = None
         #: extra entries written into every checkpoint (set by the caller: config, shapes)
         self.meta: dict = {}
 
@@ -130,6 +134,25 @@ class Trainer:
         if self.ema is not None and self.ema[0].count > 0:
             return self.ema[0].module, self.ema[1].module
         return self.phi, self.field
+
+    def selected_networks(self) -> tuple[torch.nn.Module, torch.nn.Module]:
+        """The best-scoring (phi, U) when selection ran, else :attr:`eval_networks`."""
+        phi, field = self.eval_networks
+        if self.best is None:
+            return phi, field
+        phi, field = copy.deepcopy(phi), copy.deepcopy(field)
+        phi.load_state_dict(self.best["phi"])
+        field.load_state_dict(self.best["field"])
+        return phi, field
+
+    def _select(self, score_fn: Callable[[torch.nn.Module, torch.nn.Module], float]) -> None:
+        phi, field = self.eval_networks
+        score = float(score_fn(phi, field))
+        if self.best is None or score < self.best["score"]:
+            self.best = {"score": score, "iteration": self.iteration,
+                         "phi": copy.deepcopy(phi.state_dict()), "field": copy.deepcopy(field.state_dict())}
+        log.debug("held-out score %.3f at iteration %d (best %.3f at %d)", score, self.iteration,
+                  self.best["score"], self.best["iteration"])
 
     # ---- state ----------------------------------------------------------------------
 
@@ -144,6 +167,7 @@ class Trainer:
             "ema": [e.module.state_dict() for e in self.ema] if self.ema else None,
             "ema_count": self.ema[0].count if self.ema else 0,
             "generator": self.generator.get_state(),
+            "best": self.best,
             "history": {"iterations": self.history.iterations, "objective": self.history.objective},
         }
 
@@ -161,6 +185,7 @@ class Trainer:
                 e.count = int(state.get("ema_count", 0))
         self.generator.set_state(state["generator"].cpu() if self.device.type == "cpu" else state["generator"])
         self.history = History(list(state["history"]["iterations"]), list(state["history"]["objective"]))
+        self.best = state.get("best")
 
     # ---- training -------------------------------------------------------------------
 
@@ -202,8 +227,12 @@ class Trainer:
 
     def fit(self, data: TrainData, checkpoint_path: Path | None = None, checkpoint_every: int = 0,
             progress: bool = True, on_checkpoint: Callable[[], None] | None = None,
-            until: int | None = None) -> History:
+            until: int | None = None,
+            score_fn: Callable[[torch.nn.Module, torch.nn.Module], float] | None = None) -> History:
         """Train up to ``until`` (default ``settings.iterations``) outer iterations from ``self.iteration``.
+
+        With ``settings.select_every`` and a ``score_fn(phi, U) -> float`` (lower is better, on
+        held-out samples), the best-scoring networks are kept (:meth:`selected_networks`).
 
         SIGINT/SIGTERM finish the current iteration, write the checkpoint and raise
         :class:`TrainingInterrupted`; a non-finite objective raises :class:`NumericalFault`
@@ -237,6 +266,9 @@ class Trainer:
                     self.history.iterations.append(self.iteration)
                     self.history.objective.append(value)
                     bar.set_postfix(J=f"{value:.4f}", lr=f"{self.scheds[0].get_last_lr()[0]:.1e}")
+                if (score_fn is not None and s.select_every and self.iteration % s.select_every == 0
+                        and self.iteration >= s.select_from * s.iterations):
+                    self._select(score_fn)
                 if checkpoint_path is not None and (
                         last or (checkpoint_every and self.iteration % checkpoint_every == 0)):
                     if n_acc == 0 or self._params_finite():
