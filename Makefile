@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
 .DEFAULT_GOAL := help
-.PHONY: help install train test accuracy clean
+.PHONY: help install train filter test accuracy clean
 
 help:  ## list the targets
 	@grep -E '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*## "}; {printf "  make %-12s %s\n", $$1, $$2}'
@@ -23,6 +23,9 @@ install: $(STAMP)  ## create .venv and install otm (CPU torch pinned; override: 
 train: $(STAMP)  ## the default run: OT on the circle, paper case (1), ~2 minutes on 2 cores
 	$(BIN)/otm train $(ARGS)
 
+filter: $(STAMP)  ## the default filter: heading on the circle from one range reading (ARGS="model=s1_dynamic")
+	$(BIN)/otm filter $(ARGS)
+
 test: $(STAMP)  ## run the test suite
 	$(BIN)/python -m pytest
 
@@ -30,4 +33,5 @@ accuracy: $(STAMP)  ## the README's accuracy table: 4 paper transport cases x 3 
 	$(BIN)/python scripts/accuracy.py $(ARGS)
 
 clean:  ## remove caches (keeps .venv and outputs/)
-	rm -rf .pytest_cache .hypothesis **/__pycache__
+	rm -rf .pytest_cache .hypothesis
+	find . -name __pycache__ -not -path './$(VENV)/*' -exec rm -rf {} +
