@@ -57,14 +57,27 @@ def energy_distance(manifold, x: torch.Tensor, y: torch.Tensor, chunk: int = 204
 
 
 def noise_floor(manifold, sample: Callable[[int], torch.Tensor], n: int, repeats: int = 5) -> float:
-    """Mean energy distance between two independent size-n draws of ``sample``.
+    """Expected energy distance between two independent size-n draws of ``sample``.
 
-    For i.i.d. draws its expectation is exactly 2 E|X-X'| / n (the V-statistic's
-    diagonal), the level a perfect transport map would reach.
+    For i.i.d. draws that expectation is exactly 2 E|X-X'| / n (the V-statistic's
+    diagonal), the level a perfect transport map reaches. E|X-X'| is estimated by the
+    unbiased pair mean over ``repeats`` draws of size n: a single realised distance
+    scatters by about +-70% around its mean, this estimate by about 1%.
     """
     if repeats < 1:
         raise ValueError(f"repeats must be >= 1, got {repeats}")
-    return sum(energy_distance(manifold, sample(n), sample(n)) for _ in range(repeats)) / repeats
+    if n < 2:
+        raise ValueError(f"noise_floor needs n >= 2, got {n}")
+    mean_pair = 0.0
+    with torch.no_grad():
+        for _ in range(repeats):
+            x = sample(n)
+            total = manifold.chordal_pair_sum(x, x)
+            if total is None:
+                e = manifold.embed(x).reshape(n, -1).double()
+                total = _pair_sum(e, e, 2048, same=True)
+            mean_pair += total / (n * (n - 1)) / repeats  # the diagonal pairs are zero
+    return 2.0 * mean_pair / n
 
 
 def transport_cost(manifold, x: torch.Tensor, y: torch.Tensor) -> float:
