@@ -45,6 +45,7 @@ class NetworkSettings:
     blocks: int = 2
     activation: str = "celu"
     zero_init: bool = False
+    input_gain: float = 1.0
 
 
 @dataclass
@@ -96,7 +97,8 @@ def parse_network(cfg: Mapping, prefix: str = "network.") -> NetworkSettings:
     zero = cfg.get("zero_init", False)
     require(isinstance(zero, bool), f"{prefix}zero_init", zero, "must be true or false")
     return NetworkSettings(width=_int(cfg, "width", prefix, 1), blocks=_int(cfg, "blocks", prefix, 0),
-                           activation=act, zero_init=zero)
+                           activation=act, zero_init=zero,
+                           input_gain=_float(cfg, "input_gain", prefix, positive=True) if "input_gain" in cfg else 1.0)
 
 
 def parse_eval(cfg: Mapping, prefix: str = "eval.") -> EvalSettings:

@@ -135,3 +135,14 @@ def test_selection_keeps_the_best_scoring_iterate(tmp_path):
     kept = torch.cat([p.detach().flatten() for p in (*phi.parameters(), *field.parameters())])
     assert torch.equal(kept, snapshots[10])
     assert load_checkpoint(tmp_path / "c.pt")["trainer"]["best"]["iteration"] == 10
+
+
+def test_input_gain_scales_the_first_layer_input():
+    from otm.networks import ResidualMLP
+
+    torch.manual_seed(0)
+    a = ResidualMLP(2, 1, width=8, blocks=1, input_gain=5.0)
+    torch.manual_seed(0)
+    b = ResidualMLP(2, 1, width=8, blocks=1)
+    x = torch.randn(10, 2)
+    assert torch.allclose(a(x), b(5.0 * x))

@@ -3,3 +3,4 @@ width: 32
 blocks: 1
 activation: celu
 zero_init: false      # true: phi and U start at 0 (the identity map)
+input_gain: 5.0       # the embedding is multiplied by this before the first layer (see README)

@@ -225,7 +225,7 @@ class FilterExperiment:
         """Fresh seeded conditional networks (phi, U) on the device."""
         torch.manual_seed(seed)
         kw = dict(width=self.net.width, blocks=self.net.blocks, activation=self.net.activation,
-                  zero_init=self.net.zero_init)
+                  zero_init=self.net.zero_init, input_gain=self.net.input_gain)
         cond = self.model.obs_dim
         phi = Potential(self.manifold, cond_dim=cond, **kw).to(self.device)
         field = VectorField(self.manifold, cond_dim=cond, **kw).to(self.device)

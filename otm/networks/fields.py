@@ -15,12 +15,13 @@ from otm.networks.mlp import ResidualMLP
 
 class _ManifoldNet(nn.Module):
     def __init__(self, manifold: Manifold, out_dim: int, cond_dim: int = 0, width: int = 32,
-                 blocks: int = 2, activation: str = "celu", zero_init: bool = False):
+                 blocks: int = 2, activation: str = "celu", zero_init: bool = False,
+                 input_gain: float = 1.0):
         super().__init__()
         self.manifold = manifold
         self.cond_dim = int(cond_dim)
         self.body = ResidualMLP(manifold.embed_dim + self.cond_dim, out_dim, width, blocks, activation,
-                                zero_init)
+                                zero_init, input_gain)
 
     def features(self, z: torch.Tensor, y: torch.Tensor | None) -> torch.Tensor:
         x = self.manifold.embed(z)

@@ -33,11 +33,14 @@ class ResidualMLP(nn.Module):
     """in -> width -> residual blocks -> out."""
 
     def __init__(self, in_dim: int, out_dim: int, width: int = 32, blocks: int = 2,
-                 activation: str = "celu", zero_init: bool = False):
+                 activation: str = "celu", zero_init: bool = False, input_gain: float = 1.0):
         super().__init__()
         if activation not in ACTIVATIONS:
             raise ValueError(f"network.activation={activation!r}: unknown, allowed: {', '.join(ACTIVATIONS)}")
         self.inp = nn.Linear(in_dim, width)
+        # a gain on the input scales the first layer's initial weights and, under Adam, how far
+        # they can move per step: sharp features of phi (steep maps) need large first-layer weights
+        self.input_gain = float(input_gain)
         self.act = ACTIVATIONS[activation]()
         self.blocks = nn.Sequential(*[ResidualBlock(width, activation) for _ in range(blocks)])
         self.out = nn.Linear(width, out_dim)
@@ -48,4 +51,4 @@ class ResidualMLP(nn.Module):
             nn.init.zeros_(self.out.bias)
 
     def forward(self, x):
-        return self.out(self.act(self.blocks(self.act(self.inp(x)))))
+        return self.out(self.act(self.blocks(self.act(self.inp(self.input_gain * x)))))

@@ -59,7 +59,7 @@ class TransportExperiment:
             torch.set_num_threads(self.threads)
         torch.manual_seed(self.seed)
         kw = dict(width=self.net.width, blocks=self.net.blocks, activation=self.net.activation,
-                  zero_init=self.net.zero_init)
+                  zero_init=self.net.zero_init, input_gain=self.net.input_gain)
         phi = Potential(self.manifold, **kw).to(self.device)
         field = VectorField(self.manifold, **kw).to(self.device)
         trainer = Trainer(self.manifold, phi, field, self.opt, seed=self.seed, device=self.device)
