@@ -126,3 +126,11 @@ def parse_device(value: Any) -> str:
     if value == "cuda":
         require(torch.cuda.is_available(), "device", value, "no CUDA device is available here; use device=cpu or auto")
     return value
+
+
+def parse_run(c: Mapping) -> tuple[int, str, str, dict]:
+    """The keys every command shares: (seed, device, manifold name, manifold parameters)."""
+    seed = _int(c, "seed", "")
+    device = parse_device(c.get("device"))
+    name, params = parse_manifold(c["manifold"])
+    return seed, device, name, params

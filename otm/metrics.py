@@ -6,7 +6,6 @@ on the device of the inputs.
 
 from __future__ import annotations
 
-import math
 from typing import Callable
 
 import torch

@@ -26,6 +26,21 @@ def run_otm(args: list[str], cwd: Path, check: bool = True, timeout: float = 300
     return proc
 
 
+def run_until_checkpoint_then_sigterm(args: list[str], run_dir: Path, cwd: Path) -> tuple[int, str]:
+    """Start `otm args`, send SIGTERM once run_dir/checkpoint.pt exists; (exit code, stderr)."""
+    import signal
+    import time
+
+    proc = subprocess.Popen([*otm_cmd(), *args, f"hydra.run.dir={run_dir}"], cwd=cwd,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while not (run_dir / "checkpoint.pt").exists() and time.time() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    return proc.returncode, err
+
+
 @pytest.fixture
 def workdir(tmp_path: Path) -> Path:
     return tmp_path

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import signal
-import subprocess
 import time
 from pathlib import Path
 
@@ -12,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import TINY, otm_cmd, run_otm
+from conftest import TINY, run_otm, run_until_checkpoint_then_sigterm
 
 EXPECTED_FILES = ["checkpoint.pt", "samples.npz", "metrics.json", ".hydra/config.yaml", "train.log"]
 SHAPES = {"s1": (), "se2": (3,), "so3": (3, 3)}
@@ -86,14 +84,8 @@ def test_sigterm_then_resume_equals_uninterrupted_run(workdir):
     run_otm(["train", *args, f"hydra.run.dir={full}"], workdir)
 
     cut = workdir / "cut"
-    proc = subprocess.Popen([*otm_cmd(), "train", *args, f"hydra.run.dir={cut}"], cwd=workdir,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 120
-    while not (cut / "checkpoint.pt").exists() and time.time() < deadline:
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=120)
-    assert proc.returncode != 0, "the run should stop on SIGTERM"
+    returncode, err = run_until_checkpoint_then_sigterm(["train", *args], cut, workdir)
+    assert returncode != 0, "the run should stop on SIGTERM"
     assert "Traceback" not in err and "resume" in err
     stopped_at = torch.load(cut / "checkpoint.pt", weights_only=True)["trainer"]["iteration"]
     assert 0 < stopped_at < 400

@@ -5,14 +5,12 @@ from __future__ import annotations
 
 import json
 import signal
-import subprocess
-import time
 
 import numpy as np
 import pytest
 import torch
 
-from conftest import otm_cmd, run_otm
+from conftest import run_otm, run_until_checkpoint_then_sigterm
 from otm.filtering.conditional import ConditionalMap, joint_training_data
 from otm.filtering.models import LinearGaussian
 from otm.networks import Potential, VectorField
@@ -113,14 +111,8 @@ def test_dynamic_sigterm_then_resume_equals_uninterrupted_run(workdir):
     run_otm(["filter", *args, f"hydra.run.dir={full}"], workdir)
 
     cut = workdir / "cut"
-    proc = subprocess.Popen([*otm_cmd(), "filter", *args, f"hydra.run.dir={cut}"], cwd=workdir,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 120
-    while not (cut / "checkpoint.pt").exists() and time.time() < deadline:
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 128 + signal.SIGTERM, err[-2000:]
+    returncode, err = run_until_checkpoint_then_sigterm(["filter", *args], cut, workdir)
+    assert returncode == 128 + signal.SIGTERM, err[-2000:]
     assert "Traceback" not in err and "resume" in err
     assert not (cut / "metrics.json").exists()
     done = torch.load(cut / "checkpoint.pt", weights_only=True)["dynamic"]

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from otm.config import (parse_device, parse_manifold, parse_network, parse_optimizer,
+from otm.config import (parse_network, parse_optimizer, parse_run,
                         require, to_container, _float, _int)
 from otm.filtering.conditional import ConditionalMap, joint_training_data
 from otm.filtering.enkf import enkf_update_manifold
@@ -112,9 +112,8 @@ class FilterExperiment:
     def __init__(self, cfg):
         c = to_container(cfg)
         self.cfg = c
-        self.seed = _int(c, "seed", "")
-        self.device = torch.device(parse_device(c.get("device")))
-        name, params = parse_manifold(c["manifold"])
+        self.seed, device, name, params = parse_run(c)
+        self.device = torch.device(device)
         mc = c.get("model")
         require(isinstance(mc, dict), "model", mc, "pick a model: model=s1_static (see conf/model/)")
         require(mc.get("manifold") == name, "model.manifold", mc.get("manifold"),

@@ -11,7 +11,7 @@ import numpy as np
 import torch
 
 from otm import metrics
-from otm.config import (ConfigError, parse_device, parse_eval, parse_manifold, parse_network,
+from otm.config import (ConfigError, parse_eval, parse_network, parse_run,
                         parse_optimizer, require, to_container, _int)
 from otm.distributions import DistributionConfigError, build_distribution
 from otm.manifolds import build_manifold
@@ -32,9 +32,8 @@ class TransportExperiment:
     def __init__(self, cfg):
         c = to_container(cfg)
         self.cfg = c
-        self.seed = _int(c, "seed", "")
-        self.device = torch.device(parse_device(c.get("device")))
-        name, params = parse_manifold(c["manifold"])
+        self.seed, device, name, params = parse_run(c)
+        self.device = torch.device(device)
         self.manifold = build_manifold(name, **params)
         d = c["distribution"]
         require(d.get("manifold") == name, "distribution.manifold", d.get("manifold"),
