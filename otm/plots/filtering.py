@@ -13,7 +13,7 @@ import numpy as np
 from matplotlib.lines import Line2D
 
 from otm.plots.kde import TWO_PI, von_mises_kde
-from otm.plots.transport import (MAX_ARROWS, MAX_KDE_SAMPLES, P_COLOR, Q_COLOR, _angle_axis, _arrow_handle,
+from otm.plots.transport import (finish_circle_density_axes, MAX_ARROWS, MAX_KDE_SAMPLES, P_COLOR, Q_COLOR, _angle_axis, _arrow_handle,
                                  _figure, _legend_below, _quiver, _rlabel, _rng, _save, _subsample, _unwrap,
                                  _wrapped_polyline)
 
@@ -87,12 +87,7 @@ def plot_s1_static(out_dir: Path, ell: float, arrays: dict, modes, n_grid: int, 
             color=EXACT_COLOR, lw=1.2, ls="--", label="exact (grid)")
     if x_true is not None:
         ax.axvline(float(np.ravel(x_true)[0]), color="0.4", lw=0.8, ls="-.", label="true heading")
-    _angle_axis(ax.xaxis)
-    ax.set_xlim(0.0, TWO_PI)
-    ax.set_ylim(bottom=0.0)
-    ax.set_ylabel("density (von Mises KDE)")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="best", fontsize="small")
+    finish_circle_density_axes(ax)
     paths.append(_save(fig, out_dir, "posterior.png"))
     return paths
 

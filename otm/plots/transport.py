@@ -125,6 +125,16 @@ def _present(samples: dict, *keys: str) -> list[str]:
 
 # ---- circle (S1, angles) ---------------------------------------------------------------
 
+def finish_circle_density_axes(ax) -> None:
+    """Angle ticks on [0, 2pi), density from 0, grid and legend: the circle density panels' frame."""
+    _angle_axis(ax.xaxis)
+    ax.set_xlim(0.0, TWO_PI)
+    ax.set_ylim(bottom=0.0)
+    ax.set_ylabel("density (von Mises KDE)")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+
+
 def _angle_axis(axis, label: str = r"$\theta$") -> None:
     ticks = [0.0, 0.5 * math.pi, math.pi, 1.5 * math.pi, TWO_PI]
     names = ["0", r"$\pi/2$", r"$\pi$", r"$3\pi/2$", r"$2\pi$"]
@@ -172,12 +182,7 @@ def render_circle(manifold, samples: dict, out_dir: Path, title: str = "") -> li
             s = s[_subsample(s.size, MAX_KDE_SAMPLES, rng)]
             color, ls, lw = style[key]
             ax.plot(grid, von_mises_kde(s, grid), color=color, ls=ls, lw=lw, label=LABELS[key])
-        _angle_axis(ax.xaxis)
-        ax.set_xlim(0.0, TWO_PI)
-        ax.set_ylim(bottom=0.0)
-        ax.set_ylabel("density (von Mises KDE)")
-        ax.grid(alpha=0.3)
-        ax.legend(loc="best", fontsize="small")
+        finish_circle_density_axes(ax)
         paths.append(_save(fig, out_dir, "densities.png"))
 
     traj = samples.get("trajectory")
