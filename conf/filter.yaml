@@ -20,6 +20,7 @@ optimizer:
 eval:
   repeats: 5     # independent pairs averaged for each energy-distance noise floor
   mode_radius: 0.5     # geodesic radius around a consistent state that counts as "near" it
+  every: 250     # static mode: score the map against the exact posterior every this many iterations (0: end only)
 
 hydra:
   job:

@@ -47,6 +47,11 @@ class NetworkSettings:
     zero_init: bool = False
     input_gain: float = 1.0
 
+    def body_kwargs(self) -> dict:
+        """Keyword arguments of the residual body shared by phi and U."""
+        return dict(width=self.width, blocks=self.blocks, activation=self.activation,
+                    zero_init=self.zero_init, input_gain=self.input_gain)
+
 
 @dataclass
 class EvalSettings:
@@ -85,7 +90,8 @@ def parse_optimizer(cfg: Mapping, prefix: str = "optimizer.") -> OptimizerSettin
     require(0 <= avg <= 1, f"{prefix}average_from", avg, "must be in [0, 1] (1 disables tail averaging)")
     return OptimizerSettings(
         name="adam", lr=lr, lr_final=lr_final, schedule=sched, betas=tuple(betas),
-        batch_size=_int(cfg, "batch_size", prefix, 1), inner_steps=_int(cfg, "inner_steps", prefix, 1),
+        batch_size=_int(cfg, "batch_size", prefix, 1), phi_batch_size=_int(cfg, "phi_batch_size", prefix, 0),
+        inner_steps=_int(cfg, "inner_steps", prefix, 1),
         iterations=_int(cfg, "iterations", prefix, 1), ema_decay=ema, average_from=avg,
         select_every=_int(cfg, "select_every", prefix, 0), select_from=sel_from,
         log_every=_int(cfg, "log_every", prefix, 1))

@@ -28,7 +28,7 @@ KEYS = ["ed_forward_ratio", "ed_backward_ratio", "cost_forward_ratio", "cost_bac
 
 def run_one(case: str, seed: int, extra: list[str], root: Path) -> dict:
     run_dir = root / f"{case.split()[0].replace('(', '').replace(')', '')}_{len(CASES[case])}_s{seed}"
-    cmd = ["otm", "train", *CASES[case], f"seed={seed}", *extra, f"hydra.run.dir={run_dir}"]
+    cmd = [sys.executable, "-m", "otm", "train", *CASES[case], f"seed={seed}", *extra, f"hydra.run.dir={run_dir}"]
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:

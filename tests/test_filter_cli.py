@@ -18,7 +18,7 @@ from otm.transport.trainer import OptimizerSettings, Trainer
 
 N = 200  # particles in the tiny runs
 TINY = ["model.iterations=20", "optimizer.log_every=5", f"model.n={N}", "model.n_train=256",
-        "eval.repeats=2"]
+        "eval.repeats=2", "eval.every=10"]
 TINY_EXACT = {"s1_static": ["model.exact.n_grid=500"],
               "se2_static": ["model.exact.nx=40", "model.exact.ntheta=90"],
               "so3_static": ["model.exact.n=5000"],
@@ -55,6 +55,12 @@ def test_static_filter_writes_every_output(workdir, model):
     for key in ["ed_ot", "ed_sir", "ed_floor", "ed_ot_ratio", "ed_sir_ratio", "train_wall_time_s", "key_metric"]:
         assert np.isfinite(m[key]), key
     assert m["iterations"] == 20
+    # the map is scored against the exact posterior during training (eval.every) and at the end
+    st = m["stability"]
+    assert st["ed_ot_ratio_final"] == pytest.approx(m["ed_ot_ratio"], rel=1e-6)
+    assert st["ed_ot_ratio_best"] <= st["ed_ot_ratio_final"] and st["ed_final_over_best"] >= 1.0
+    hist = json.loads((run_dir / "history.json").read_text())
+    assert [h["iteration"] for h in hist["monitor"]] == [10, 20]
     if model in ("s1_static", "so3_static"):
         for k in ("ot", "sir", "exact"):
             masses = m["mode_mass"][k]
@@ -170,3 +176,19 @@ def test_conditional_map_matches_kalman_posterior():
         out = cmap.apply(x, torch.tensor([y])).double()
         assert float(out.mean()) == pytest.approx(float(mean[0]), abs=0.1), y
         assert float(out.var()) == pytest.approx(float(cov[0, 0]), rel=0.3), y
+
+
+def test_observations_enter_standardised():
+    """standardise_condition makes the network see (y - mean) / std; the scaling travels in the state dict."""
+    model = LinearGaussian(noise_std=0.5)
+    m = model.manifold
+    torch.manual_seed(0)
+    net = VectorField(m, cond_dim=1)
+    x, y = torch.randn(50, 1), 3.0 + 0.2 * torch.randn(50, 1)
+    before = net(x, (y - y.mean()) / y.std())
+    net.standardise_condition(y)
+    torch.testing.assert_close(net(x, y), before)
+    copy = VectorField(m, cond_dim=1)
+    copy.load_state_dict(net.state_dict())
+    torch.testing.assert_close(copy(x, y), before)
+    assert "cond_shift" not in VectorField(m).state_dict()  # unconditional nets are unchanged

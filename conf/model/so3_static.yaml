@@ -12,7 +12,7 @@ noise_std: 0.1
 # the paper's example observation h(R) = (1, 0, 0, 1/sqrt 2); null: a true R is drawn and observed
 y: [1.0, 0.0, 0.0, 0.7071067811865476]
 n: 2000
-n_train: 10000
+n_train: 100000       # joint samples; 10^5 (the paper's largest): the posterior is so concentrated that 10^4 leave the map at y_obs under-resolved
 iterations: 4000
 exact:
   n: 200000            # weighted proposals of the exact importance sampler

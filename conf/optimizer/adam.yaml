@@ -5,6 +5,7 @@ lr_final: 1.0e-5
 schedule: cosine      # constant | cosine | exponential
 betas: [0.9, 0.999]
 batch_size: 64
+phi_batch_size: 0     # batch of the phi-step (0: batch_size)
 inner_steps: 10       # U-steps per phi-step
 iterations: 5000      # outer (phi) iterations
 ema_decay: 0.0        # exponential averaging of phi and U weights for evaluation; 0 disables

@@ -5,6 +5,7 @@ lr_final: 1.0e-3
 schedule: constant
 betas: [0.9, 0.999]
 batch_size: 64
+phi_batch_size: 0     # batch of the phi-step (0: batch_size)
 inner_steps: 10
 iterations: 5000
 ema_decay: 0.0

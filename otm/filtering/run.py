@@ -138,6 +138,7 @@ class FilterExperiment:
         ev = c.get("eval") or {}
         self.repeats = _int(ev, "repeats", "eval.", 1)
         self.mode_radius = _float(ev, "mode_radius", "eval.", positive=True)
+        self.monitor_every = _int(ev, "every", "eval.", 0)
         self.s = self._parse_settings(mc, mode, sensor)
 
     # ---- validation ---------------------------------------------------------------------
@@ -179,8 +180,9 @@ class FilterExperiment:
             s.y = torch.tensor([float(v) for v in y])
         if mode == "static":
             s.n_train = _int(mc, "n_train", "model.", 2)
-            require(self.opt.batch_size <= s.n_train, "optimizer.batch_size", self.opt.batch_size,
-                    f"must be <= model.n_train={s.n_train}")
+            for key in ("batch_size", "phi_batch_size"):
+                require(getattr(self.opt, key) <= s.n_train, f"optimizer.{key}", getattr(self.opt, key),
+                        f"must be <= model.n_train={s.n_train}")
             ex = mc.get("exact")
             require(isinstance(ex, dict), "model.exact", ex, f"must hold {', '.join(_EXACT_KEYS[sensor])}")
             for k in ex:
@@ -199,8 +201,9 @@ class FilterExperiment:
         require(sensor == "circle_range", "model.sensor", sensor, "dynamic mode is implemented for circle_range")
         require(s.y is None, "model.y", mc.get("y"),
                 "must be null in dynamic mode (every simulation draws its own truth and observations)")
-        require(self.opt.batch_size <= s.n, "optimizer.batch_size", self.opt.batch_size,
-                f"must be <= model.n={s.n} (the particles are the training samples)")
+        for key in ("batch_size", "phi_batch_size"):
+            require(getattr(self.opt, key) <= s.n, f"optimizer.{key}", getattr(self.opt, key),
+                    f"must be <= model.n={s.n} (the particles are the training samples)")
         s.process_std = _float(mc, "process_std", "model.", positive=True)
         s.u_true = _float(mc, "u_true", "model.")
         uf = mc.get("u_filter")
@@ -223,8 +226,7 @@ class FilterExperiment:
     def networks(self, seed: int):
         """Fresh seeded conditional networks (phi, U) on the device."""
         torch.manual_seed(seed)
-        kw = dict(width=self.net.width, blocks=self.net.blocks, activation=self.net.activation,
-                  zero_init=self.net.zero_init, input_gain=self.net.input_gain)
+        kw = self.net.body_kwargs()
         cond = self.model.obs_dim
         phi = Potential(self.manifold, cond_dim=cond, **kw).to(self.device)
         field = VectorField(self.manifold, cond_dim=cond, **kw).to(self.device)
@@ -351,6 +353,24 @@ def _exact_reference(exp: FilterExperiment, y: torch.Tensor):
     return pts, w, _weighted_resampler(pts, w), {"exact_mean": mean.tolist(), "exact_cov": cov.tolist()}
 
 
+def _stability(monitored: list[dict]) -> dict:
+    """Final iterate against the best seen during training (energy-distance ratio and objective)."""
+    if not monitored:
+        return {}
+    best = min(monitored, key=lambda h: h["ed_ot_ratio"])
+    final = monitored[-1]
+    out = {"monitored_every": monitored[1]["iteration"] - monitored[0]["iteration"] if len(monitored) > 1 else None,
+           "ed_ot_ratio_best": best["ed_ot_ratio"], "ed_ot_ratio_best_iteration": best["iteration"],
+           "ed_ot_ratio_final": final["ed_ot_ratio"],
+           "ed_final_over_best": final["ed_ot_ratio"] / best["ed_ot_ratio"] if best["ed_ot_ratio"] > 0 else None}
+    if final["objective"] is not None and best["objective"] is not None:
+        # J estimates the expected transport cost (> 0); a diverging run drifts far from it
+        out.update(objective_final=final["objective"], objective_at_best=best["objective"],
+                   objective_final_over_at_best=(final["objective"] / best["objective"]
+                                                 if best["objective"] else None))
+    return out
+
+
 def run_static(exp: FilterExperiment, out_dir: Path) -> dict:
     model, m, s = exp.model, exp.manifold, exp.s
     y, x_true = _observation(exp)
@@ -358,6 +378,8 @@ def run_static(exp: FilterExperiment, out_dir: Path) -> dict:
     data = joint_training_data(model, s.n_train, _generator(exp.seed, "train"))
 
     phi, field = exp.networks(exp.seed)
+    for net in (phi, field):
+        net.standardise_condition(data.p_cond)
     trainer = Trainer(m, phi, field, exp.opt, seed=exp.seed, device=exp.device)
     trainer.meta = exp.meta()
     ckpt = out_dir / CHECKPOINT
@@ -371,24 +393,51 @@ def run_static(exp: FilterExperiment, out_dir: Path) -> dict:
     log.info("%s: y = %s%s; training the conditional map on %s, %d iterations", s.name,
              [round(v, 4) for v in y.tolist()], "" if x_true is None else f" (true state {x_true.tolist()})",
              m, exp.opt.iterations)
+    # the exact posterior and fixed evaluation sets: `repeats` prior draws (the first is the
+    # particle set saved) and as many exact draws, so the monitored iterates are compared on
+    # the same points and one energy distance's +-70% scatter is averaged down
+    exact, exact_w, ref, extra = _exact_reference(exp, y)
+    g = _generator(exp.seed, "eval")
+    priors = [prior] + [model.sample_prior(s.n, g) for _ in range(exp.repeats - 1)]
+    refs = [ref(s.n, g) for _ in range(exp.repeats)]
+    floor = noise_floor(m, lambda k: ref(k, g), s.n, exp.repeats)
+
+    def ed_ratio(samples: list[torch.Tensor]) -> tuple[float, float]:
+        ed = sum(energy_distance(m, a, b) for a, b in zip(samples, refs)) / len(refs)
+        return ed, (ed / floor if floor > 0 else float("nan"))
+
+    def apply_map(trainer_) -> list[torch.Tensor]:
+        cm = ConditionalMap.from_trainer(trainer_)
+        return [cm.apply(p.to(exp.device), y.to(exp.device)).cpu() for p in priors]
+
+    hist_path = out_dir / "history.json"
+    monitored: list[dict] = []
+    if exp.cfg.get("resume") and hist_path.exists():
+        monitored = [h for h in json.loads(hist_path.read_text()).get("monitor", [])
+                     if h["iteration"] <= trainer.iteration]
+
+    def monitor(tr) -> None:
+        _, ratio = ed_ratio(apply_map(tr))
+        obj = tr.history.objective[-1] if tr.history.objective else None
+        monitored.append({"iteration": tr.iteration, "objective": obj, "ed_ot_ratio": ratio})
+        hist_path.write_text(json.dumps({"iteration": tr.history.iterations, "objective": tr.history.objective,
+                                         "monitor": monitored}) + "\n")
+
     t0 = time.perf_counter()
-    trainer.fit(exp.to_device(data), checkpoint_path=ckpt, checkpoint_every=exp.checkpoint_every)
+    trainer.fit(exp.to_device(data), checkpoint_path=ckpt, checkpoint_every=exp.checkpoint_every,
+                monitor=monitor, monitor_every=exp.monitor_every)
     wall = time.perf_counter() - t0
 
-    cmap = ConditionalMap.from_trainer(trainer)
-    ot = cmap.apply(prior.to(exp.device), y.to(exp.device)).cpu()
-    sir = sir_update(model, prior, y, _generator(exp.seed, "sir"))
-    exact, exact_w, ref, extra = _exact_reference(exp, y)
+    ots = apply_map(trainer)
+    ot = ots[0]
+    g_sir = _generator(exp.seed, "sir")
+    sirs = [sir_update(model, p, y, g_sir) for p in priors]
+    sir = sirs[0]
 
-    g = _generator(exp.seed, "eval")
-    ref_sample = ref(s.n, g)
-    floor = noise_floor(m, lambda k: ref(k, g), s.n, exp.repeats)
     numbers = {"model": s.name, "manifold": m.name, "y": y.tolist(),
-               "x_true": None if x_true is None else x_true.tolist(), "n": s.n}
-    for key, pts in (("ot", ot), ("sir", sir), ("prior", prior)):
-        ed = energy_distance(m, pts, ref_sample)
-        numbers[f"ed_{key}"] = ed
-        numbers[f"ed_{key}_ratio"] = ed / floor if floor > 0 else float("nan")
+               "x_true": None if x_true is None else x_true.tolist(), "n": s.n, "eval_repeats": exp.repeats}
+    for key, pts in (("ot", ots), ("sir", sirs), ("prior", priors)):
+        numbers[f"ed_{key}"], numbers[f"ed_{key}_ratio"] = ed_ratio(pts)
     numbers["ed_floor"] = floor
     numbers.update(extra)
 
@@ -411,6 +460,7 @@ def run_static(exp: FilterExperiment, out_dir: Path) -> dict:
     numbers.update({"train_wall_time_s": wall, "iterations": trainer.iteration,
                     "final_objective": trainer.history.objective[-1] if trainer.history.objective else None,
                     "seed": exp.seed, "key_metric": numbers["ed_ot_ratio"]})
+    numbers["stability"] = _stability(monitored)
 
     arrays = {"prior": _native(prior), "ot": _native(ot), "sir": _native(sir), "exact": _native(exact),
               "exact_weights": _native(exact_w), "y": _native(y)}
@@ -418,8 +468,8 @@ def run_static(exp: FilterExperiment, out_dir: Path) -> dict:
         arrays["x_true"] = _native(x_true)
     np.savez(out_dir / "posterior.npz", **arrays)
     (out_dir / "metrics.json").write_text(json.dumps(numbers, indent=2) + "\n")
-    (out_dir / "history.json").write_text(json.dumps(
-        {"iteration": trainer.history.iterations, "objective": trainer.history.objective}) + "\n")
+    hist_path.write_text(json.dumps({"iteration": trainer.history.iterations, "objective": trainer.history.objective,
+                                     "monitor": monitored}) + "\n")
 
     from otm.plots import filtering as fplots
 
@@ -449,10 +499,17 @@ def _f_origin(theta: torch.Tensor) -> torch.Tensor:
     return angle_diff(theta.double(), torch.zeros((), dtype=torch.float64)).abs()
 
 
-def _train_step(exp: FilterExperiment, phi, field, x: torch.Tensor, iterations: int, seed: int):
-    """Train the conditional map on particles x and simulated observations; returns the trainer."""
+def _train_step(exp: FilterExperiment, phi, field, x: torch.Tensor, iterations: int, seed: int,
+                fresh: bool = False):
+    """Train the conditional map on particles x and simulated observations; returns the trainer.
+
+    Fresh networks take their observation scaling from these observations; warm-started ones keep theirs.
+    """
     g = torch.Generator().manual_seed(seed)
     y = exp.model.observe(x, g)
+    if fresh:
+        for net in (phi, field):
+            net.standardise_condition(y.to(exp.device))
     perm = torch.randperm(x.shape[0], generator=g)
     data = exp.to_device(TrainData(p=x, q=x, p_cond=y, q_cond=y[perm]))
     trainer = Trainer(exp.manifold, phi, field, replace(exp.opt, iterations=iterations), seed=seed,
@@ -503,7 +560,7 @@ def simulate(exp: FilterExperiment, u_filter: float, sim: int, stop: _StopFlag |
             if fresh:
                 phi, field = exp.networks(_sub_seed(exp.seed, "networks", sim, t))
             iters = s.iterations_first if fresh else s.iterations
-            trainer = _train_step(exp, phi, field, x["ot"], iters, _sub_seed(exp.seed, "train", sim, t))
+            trainer = _train_step(exp, phi, field, x["ot"], iters, _sub_seed(exp.seed, "train", sim, t), fresh)
             x["ot"] = ConditionalMap.from_trainer(trainer).apply(x["ot"].to(exp.device),
                                                                  obs[t].to(exp.device)).cpu()
             x["enkf"] = enkf_update_manifold(model, x["enkf"], obs[t], gens["enkf"])

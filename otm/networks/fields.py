@@ -22,13 +22,26 @@ class _ManifoldNet(nn.Module):
         self.cond_dim = int(cond_dim)
         self.body = ResidualMLP(manifold.embed_dim + self.cond_dim, out_dim, width, blocks, activation,
                                 zero_init, input_gain)
+        # observations enter standardised, (y - shift) / scale, so the network sees them on
+        # the scale of the embedding whatever the sensor's units; buffers travel in checkpoints
+        if self.cond_dim:
+            self.register_buffer("cond_shift", torch.zeros(self.cond_dim))
+            self.register_buffer("cond_scale", torch.ones(self.cond_dim))
+
+    @torch.no_grad()
+    def standardise_condition(self, y: torch.Tensor) -> None:
+        """Set the observation shift and scale to the mean and std of the training observations y."""
+        y = y.reshape(-1, self.cond_dim).to(self.cond_shift)
+        self.cond_shift.copy_(y.mean(0))
+        self.cond_scale.copy_(y.std(0).clamp_min(1e-12) if y.shape[0] > 1 else torch.ones_like(self.cond_scale))
 
     def features(self, z: torch.Tensor, y: torch.Tensor | None) -> torch.Tensor:
         x = self.manifold.embed(z)
         if self.cond_dim:
             if y is None:
                 raise ValueError("this network is conditional: pass the observation y")
-            x = torch.cat([x, y.reshape(x.shape[0], self.cond_dim).to(x)], dim=-1)
+            y = (y.reshape(x.shape[0], self.cond_dim).to(x) - self.cond_shift) / self.cond_scale
+            x = torch.cat([x, y], dim=-1)
         return x
 
 

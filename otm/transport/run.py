@@ -47,8 +47,9 @@ class TransportExperiment:
         self.opt = parse_optimizer(c["optimizer"])
         self.eval = parse_eval(c["eval"])
         self.n_train = _int(c["data"], "n_train", "data.", 1)
-        require(self.opt.batch_size <= self.n_train, "optimizer.batch_size", self.opt.batch_size,
-                f"must be <= data.n_train={self.n_train}")
+        for key in ("batch_size", "phi_batch_size"):
+            require(getattr(self.opt, key) <= self.n_train, f"optimizer.{key}", getattr(self.opt, key),
+                    f"must be <= data.n_train={self.n_train}")
         self.checkpoint_every = _int(c, "checkpoint_every", "", 0)
         self.threads = _int(c, "threads", "", 0)
 
@@ -57,8 +58,7 @@ class TransportExperiment:
         if self.threads:
             torch.set_num_threads(self.threads)
         torch.manual_seed(self.seed)
-        kw = dict(width=self.net.width, blocks=self.net.blocks, activation=self.net.activation,
-                  zero_init=self.net.zero_init, input_gain=self.net.input_gain)
+        kw = self.net.body_kwargs()
         phi = Potential(self.manifold, **kw).to(self.device)
         field = VectorField(self.manifold, **kw).to(self.device)
         trainer = Trainer(self.manifold, phi, field, self.opt, seed=self.seed, device=self.device)

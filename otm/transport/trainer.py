@@ -32,6 +32,7 @@ class OptimizerSettings:
     schedule: str = "cosine"  # constant | cosine | exponential
     betas: tuple[float, float] = (0.9, 0.999)
     batch_size: int = 64
+    phi_batch_size: int = 0  # batch of the phi-step; 0: batch_size
     inner_steps: int = 10
     iterations: int = 5000
     ema_decay: float = 0.0  # exponential averaging of the weights for evaluation; 0 disables
@@ -205,8 +206,11 @@ class Trainer:
             self.opt_field.step()
         self.phi.requires_grad_(True)
 
-        p, pc = self._batch(data.p, data.p_cond, s.batch_size)
-        q, qc = self._batch(data.q, data.q_cond, s.batch_size)
+        # phi sees one batch per outer iteration against U's inner_steps: a larger phi batch
+        # lowers the noise of the potential (hence of T = exp(-grad phi)) at little cost
+        b = s.phi_batch_size or s.batch_size
+        p, pc = self._batch(data.p, data.p_cond, b)
+        q, qc = self._batch(data.q, data.q_cond, b)
         with torch.no_grad():
             moved = pullback(m, self.field, q, qc)
             cost = 0.5 * m.sq_dist(moved, q).mean()
@@ -228,11 +232,13 @@ class Trainer:
     def fit(self, data: TrainData, checkpoint_path: Path | None = None, checkpoint_every: int = 0,
             progress: bool = True, on_checkpoint: Callable[[], None] | None = None,
             until: int | None = None,
-            score_fn: Callable[[torch.nn.Module, torch.nn.Module], float] | None = None) -> History:
+            score_fn: Callable[[torch.nn.Module, torch.nn.Module], float] | None = None,
+            monitor: Callable[["Trainer"], None] | None = None, monitor_every: int = 0) -> History:
         """Train up to ``until`` (default ``settings.iterations``) outer iterations from ``self.iteration``.
 
         With ``settings.select_every`` and a ``score_fn(phi, U) -> float`` (lower is better, on
         held-out samples), the best-scoring networks are kept (:meth:`selected_networks`).
+        ``monitor(trainer)`` runs every ``monitor_every`` iterations and at the end (tracking only).
 
         SIGINT/SIGTERM finish the current iteration, write the checkpoint and raise
         :class:`TrainingInterrupted`; a non-finite objective raises :class:`NumericalFault`
@@ -269,6 +275,8 @@ class Trainer:
                 if (score_fn is not None and s.select_every and self.iteration % s.select_every == 0
                         and self.iteration >= s.select_from * s.iterations):
                     self._select(score_fn)
+                if monitor is not None and (last or (monitor_every and self.iteration % monitor_every == 0)):
+                    monitor(self)
                 if checkpoint_path is not None and (
                         last or (checkpoint_every and self.iteration % checkpoint_every == 0)):
                     if n_acc == 0 or self._params_finite():

@@ -1,0 +1,91 @@
+"""Accuracy of the static filtering examples: `make filter-accuracy` (ARGS="--seeds 0 1 2 3 4 -- key=value").
+
+Runs `otm filter model=<case> seed=<s>` for each case and seed (each seed draws its own true state
+and observation from the prior), in parallel with one torch thread each, and writes
+outputs/filter-accuracy/<timestamp>/filter_accuracy.md and .json: the median (min-max) over seeds
+of the OT and SIR posterior energy distance to the exact posterior over its noise floor, the
+largest gap between the OT and exact mode masses, the final-over-best ratio of the monitored
+energy distance (training stability), and the wall time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+CASES = {"S1 static": ["model=s1_static", "model.y=null"],
+         "SE(2) static": ["model=se2_static", "model.y=null"],
+         "SO(3) static": ["model=so3_static"]}
+
+
+def _mode_gap(m: dict) -> float | None:
+    mm = m.get("mode_mass")
+    if not mm:
+        return None
+    return max(abs(a - b) for a, b in zip(mm["ot"], mm["exact"]))
+
+
+def run_one(case: str, seed: int, extra: list[str], root: Path) -> dict:
+    run_dir = root / f"{case.split()[0].replace('(', '').replace(')', '')}_s{seed}"
+    cmd = [sys.executable, "-m", "otm", "filter", *CASES[case], f"seed={seed}", *extra, f"hydra.run.dir={run_dir}"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        sys.stderr.write(proc.stderr[-2000:])
+        return {"case": case, "seed": seed, "error": proc.returncode}
+    m = json.loads((run_dir / "metrics.json").read_text())
+    row = {"case": case, "seed": seed, "run_dir": str(run_dir), "ed_ot_ratio": m["ed_ot_ratio"],
+           "ed_sir_ratio": m["ed_sir_ratio"], "mode_gap": _mode_gap(m),
+           "ed_final_over_best": m.get("stability", {}).get("ed_final_over_best"),
+           "train_wall_time_s": m["train_wall_time_s"], "mode_mass": m.get("mode_mass")}
+    gap = "" if row["mode_gap"] is None else f"  mode-mass gap {row['mode_gap']:.3f}"
+    print(f"  {case:<13} seed {seed}: ED/floor OT {row['ed_ot_ratio']:.2f} SIR {row['ed_sir_ratio']:.2f}{gap}"
+          f"  final/best {row['ed_final_over_best'] or float('nan'):.2f}  ({row['train_wall_time_s']:.0f} s)",
+          flush=True)
+    return row
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    ap.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES), metavar="CASE")
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("overrides", nargs="*", help="extra otm filter overrides, after --")
+    a = ap.parse_args()
+    root = a.out or Path("outputs/filter-accuracy") / time.strftime("%Y-%m-%d_%H-%M-%S")
+    root.mkdir(parents=True, exist_ok=True)
+    jobs = [(c, s) for c in a.cases for s in a.seeds]
+    with ThreadPoolExecutor(a.jobs) as pool:
+        results = list(pool.map(lambda cs: run_one(*cs, a.overrides, root), jobs))
+    keys = ["ed_ot_ratio", "ed_sir_ratio", "mode_gap", "ed_final_over_best", "train_wall_time_s"]
+    rows = ["| case | command | OT ED / floor | SIR ED / floor | max mode-mass gap OT vs exact "
+            "| final / best ED | train time (s) |", "|---|---|---|---|---|---|---|"]
+    table = {}
+    for case in a.cases:
+        ok = [r for r in results if r["case"] == case and "error" not in r]
+        if not ok:
+            rows.append(f"| {case} | failed | | | | | |")
+            continue
+        cells = {}
+        for k in keys:
+            vals = [r[k] for r in ok if r.get(k) is not None]
+            cells[k] = ((statistics.median(vals), min(vals), max(vals)) if vals else None)
+        table[case] = {"median_min_max": cells, "seeds": [r["seed"] for r in ok]}
+        fmt = lambda k, p=2: "–" if cells[k] is None else f"{cells[k][0]:.{p}f} ({cells[k][1]:.{p}f}–{cells[k][2]:.{p}f})"
+        cmd = "`otm filter " + " ".join(CASES[case] + a.overrides) + "`"
+        rows.append(f"| {case} | {cmd} | {fmt('ed_ot_ratio')} | {fmt('ed_sir_ratio')} | {fmt('mode_gap', 3)} | "
+                    f"{fmt('ed_final_over_best')} | {cells['train_wall_time_s'][0]:.0f} |")
+    md = "\n".join(rows) + f"\n\nMedian (min–max) over seeds {a.seeds}; runs in {root}.\n"
+    (root / "filter_accuracy.md").write_text(md)
+    (root / "filter_accuracy.json").write_text(json.dumps({"table": table, "runs": results}, indent=2))
+    print(md)
+
+
+if __name__ == "__main__":
+    main()
