@@ -6,10 +6,10 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
 .DEFAULT_GOAL := help
-.PHONY: help install train filter test accuracy clean
+.PHONY: help install train filter test accuracy filter-accuracy reproduce reproduce-quick clean
 
 help:  ## list the targets
-	@grep -E '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*## "}; {printf "  make %-12s %s\n", $$1, $$2}'
+	@grep -E '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*## "}; {printf "  make %-16s %s\n", $$1, $$2}'
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -31,6 +31,15 @@ test: $(STAMP)  ## run the test suite
 
 accuracy: $(STAMP)  ## the README's accuracy table: 4 paper transport cases x 3 seeds
 	$(BIN)/python scripts/accuracy.py $(ARGS)
+
+filter-accuracy: $(STAMP)  ## the README's filtering table: S1 static x 5 observations, SE(2) and SO(3) x 3 seeds
+	$(BIN)/python scripts/filter_accuracy.py $(ARGS)
+
+reproduce: $(STAMP)  ## every figure of the paper's Sec. IV + RESULTS.md (outputs/reproduce/, docs/results.md)
+	$(BIN)/python scripts/reproduce.py --docs docs $(ARGS)
+
+reproduce-quick: $(STAMP)  ## the same pipeline at tiny sizes (seconds; checks the wiring)
+	$(BIN)/python scripts/reproduce.py --quick $(ARGS)
 
 clean:  ## remove caches (keeps .venv and outputs/)
 	rm -rf .pytest_cache .hypothesis

@@ -8,6 +8,7 @@ defaults:
   - override hydra/help: otm
 
 seed: 0
+title: null            # figure title (the paper experiments name their figure); null: a default
 device: cpu            # auto | cpu | cuda
 threads: 1             # torch CPU threads; 1 is fastest for width-32 networks (0: torch default)
 resume: null           # a run folder to continue: otm filter resume=outputs/2026-12-14/10-00-00
@@ -16,6 +17,10 @@ checkpoint_every: 500  # outer iterations between checkpoints in static mode (0:
 optimizer:
   # outer iterations of one training: the static map, or one time step of the dynamic filter
   iterations: ${model.iterations}
+  ema_decay: ${model.ema_decay}
+  # the phi-step uses optimizer.batch_size here: the dynamic filter trains on model.n = 1000
+  # particles, and the static maps were measured this way
+  phi_batch_size: 0
 
 eval:
   repeats: 5     # independent pairs averaged for each energy-distance noise floor

@@ -8,13 +8,15 @@ defaults:
   - override hydra/help: otm
 
 seed: 0
+title: null            # figure title (the paper experiments name their figure); null: a default
 device: cpu            # auto | cpu | cuda
 threads: 1             # torch CPU threads; 1 is fastest for width-32 networks (0: torch default)
 resume: null           # a run folder to continue: otm train resume=outputs/2026-12-14/10-00-00
 checkpoint_every: 500  # outer iterations between checkpoints (0: only at the end)
 
 data:
-  n_train: 10000       # training samples drawn from each of P and Q
+  n_train: 100000      # training samples drawn from each of P and Q (the paper's largest)
+
 
 eval:
   n: 2000              # fresh samples for the energy distances and costs

@@ -88,10 +88,13 @@ def parse_optimizer(cfg: Mapping, prefix: str = "optimizer.") -> OptimizerSettin
     require(0 <= sel_from <= 1, f"{prefix}select_from", sel_from, "must be in [0, 1]")
     avg = _float(cfg, "average_from", prefix)
     require(0 <= avg <= 1, f"{prefix}average_from", avg, "must be in [0, 1] (1 disables tail averaging)")
+    lip = _float(cfg, "lipschitz_penalty", prefix) if "lipschitz_penalty" in cfg else 0.0
+    require(lip >= 0, f"{prefix}lipschitz_penalty", lip, "must be >= 0 (0 disables)")
     return OptimizerSettings(
         name="adam", lr=lr, lr_final=lr_final, schedule=sched, betas=tuple(betas),
         batch_size=_int(cfg, "batch_size", prefix, 1), phi_batch_size=_int(cfg, "phi_batch_size", prefix, 0),
         inner_steps=_int(cfg, "inner_steps", prefix, 1),
+        lipschitz_penalty=lip,
         iterations=_int(cfg, "iterations", prefix, 1), ema_decay=ema, average_from=avg,
         select_every=_int(cfg, "select_every", prefix, 0), select_from=sel_from,
         log_every=_int(cfg, "log_every", prefix, 1))
@@ -132,6 +135,13 @@ def parse_device(value: Any) -> str:
     if value == "cuda":
         require(torch.cuda.is_available(), "device", value, "no CUDA device is available here; use device=cpu or auto")
     return value
+
+
+def parse_title(c: Mapping) -> str | None:
+    """The figure title (``title``; null: each plot's default)."""
+    t = c.get("title")
+    require(t is None or isinstance(t, str), "title", t, "must be null or a string")
+    return t
 
 
 def parse_run(c: Mapping) -> tuple[int, str, str, dict]:

@@ -1,4 +1,4 @@
-"""Accuracy of the static filtering examples: `make filter-accuracy` (ARGS="--seeds 0 1 2 3 4 -- key=value").
+"""Accuracy of the static filtering examples: `make filter-accuracy` (ARGS="--seeds 0 1 -- key=value").
 
 Runs `otm filter model=<case> seed=<s>` for each case and seed (each seed draws its own true state
 and observation from the prior), in parallel with one torch thread each, and writes
@@ -22,6 +22,8 @@ from pathlib import Path
 CASES = {"S1 static": ["model=s1_static", "model.y=null"],
          "SE(2) static": ["model=se2_static", "model.y=null"],
          "SO(3) static": ["model=so3_static"]}
+#: the issue's protocol: 5 observations drawn from the prior on S1; 3 seeds elsewhere
+DEFAULT_SEEDS = {"S1 static": [0, 1, 2, 3, 4], "SE(2) static": [0, 1, 2], "SO(3) static": [0, 1, 2]}
 
 
 def _mode_gap(m: dict) -> float | None:
@@ -52,7 +54,7 @@ def run_one(case: str, seed: int, extra: list[str], root: Path) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    ap.add_argument("--seeds", type=int, nargs="+", default=None, help="for every case (default: per case)")
     ap.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES), metavar="CASE")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--out", type=Path, default=None)
@@ -60,7 +62,8 @@ def main() -> None:
     a = ap.parse_args()
     root = a.out or Path("outputs/filter-accuracy") / time.strftime("%Y-%m-%d_%H-%M-%S")
     root.mkdir(parents=True, exist_ok=True)
-    jobs = [(c, s) for c in a.cases for s in a.seeds]
+    seeds = {c: a.seeds or DEFAULT_SEEDS[c] for c in a.cases}
+    jobs = [(c, s) for c in a.cases for s in seeds[c]]
     with ThreadPoolExecutor(a.jobs) as pool:
         results = list(pool.map(lambda cs: run_one(*cs, a.overrides, root), jobs))
     keys = ["ed_ot_ratio", "ed_sir_ratio", "mode_gap", "ed_final_over_best", "train_wall_time_s"]
@@ -81,7 +84,7 @@ def main() -> None:
         cmd = "`otm filter " + " ".join(CASES[case] + a.overrides) + "`"
         rows.append(f"| {case} | {cmd} | {fmt('ed_ot_ratio')} | {fmt('ed_sir_ratio')} | {fmt('mode_gap', 3)} | "
                     f"{fmt('ed_final_over_best')} | {cells['train_wall_time_s'][0]:.0f} |")
-    md = "\n".join(rows) + f"\n\nMedian (min–max) over seeds {a.seeds}; runs in {root}.\n"
+    md = "\n".join(rows) + f"\n\nMedian (min–max) over seeds {seeds}; runs in {root}.\n"
     (root / "filter_accuracy.md").write_text(md)
     (root / "filter_accuracy.json").write_text(json.dumps({"table": table, "runs": results}, indent=2))
     print(md)

@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 
 #: tiny sizes so a CLI run takes seconds
-TINY = ["optimizer.iterations=20", "optimizer.log_every=5", "data.n_train=256", "eval.n=200",
-        "eval.n_exact=200", "eval.n_reference=5000", "eval.repeats=2", "eval.trajectory_steps=5"]
+TINY = ["optimizer.iterations=20", "optimizer.log_every=5", "data.n_train=256", "optimizer.phi_batch_size=128",
+        "eval.n=200", "eval.n_exact=200", "eval.n_reference=5000", "eval.repeats=2", "eval.trajectory_steps=5"]
 
 
 def otm_cmd() -> list[str]:

@@ -146,3 +146,20 @@ def test_input_gain_scales_the_first_layer_input():
     b = ResidualMLP(2, 1, width=8, blocks=1)
     x = torch.randn(10, 2)
     assert torch.allclose(a(x), b(5.0 * x))
+
+
+def test_lipschitz_excess_matches_closed_form_on_circle():
+    """phi = a sin(theta): |grad phi| = a |cos theta|; the excess over the diameter pi is relu(.)^2."""
+    m = Circle()
+    a = 10.0
+    phi = lambda z, y=None: a * torch.sin(z)
+    tr = Trainer(m, torch.nn.Linear(1, 1), torch.nn.Linear(1, 1), OptimizerSettings(lipschitz_penalty=1.0))
+    tr.phi = phi
+    z = torch.linspace(0, 2 * math.pi, 1001, dtype=torch.float64)[:-1]
+    expected = torch.relu(a * torch.cos(z).abs() - math.pi).pow(2).mean()
+    got = tr.lipschitz_excess(z, None, z, None)
+    assert float(got) == pytest.approx(float(expected), rel=1e-6)
+    assert float(tr.lipschitz_excess(z * 0 + 1.0, None, z * 0 + 1.0, None)) == pytest.approx(
+        float(torch.relu(a * abs(math.cos(1.0)) - torch.tensor(math.pi)) ** 2), rel=1e-6)
+    tr.phi = lambda z, y=None: 0.5 * torch.sin(z)  # |grad| <= 0.5 < pi: no penalty
+    assert float(tr.lipschitz_excess(z, None, z, None)) == 0.0

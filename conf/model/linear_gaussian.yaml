@@ -15,5 +15,6 @@ y: [1.0]
 n: 2000
 n_train: 10000
 iterations: 2000
+ema_decay: 0.995      # the map uses an exponential average of the weights (optimizer.ema_decay follows it)
 exact:
   n: 100000            # exact posterior draws (Gaussian)

@@ -12,7 +12,8 @@ ell: 0.5               # distance of the robot from the centre (the paper does n
 noise_std: 0.1         # the paper's W ~ N(0, 1e-2)
 y: null                # the observation; null: a true heading is drawn from the prior (seeded) and observed
 n: 2000                # prior particles mapped to the posterior (and weighted by SIR)
-n_train: 10000         # joint samples (x, y) the conditional map is trained on
+n_train: 100000       # joint samples (x, y) the conditional map is trained on (the paper's largest; 10^4 measured worse)
 iterations: 3000       # outer (phi) iterations of the training (optimizer.iterations follows it)
+ema_decay: 0.995      # the map uses an exponential average of the weights (optimizer.ema_decay follows it)
 exact:
   n_grid: 2000         # grid points of the exact posterior on [0, 2pi)

@@ -13,8 +13,9 @@ x_low: -1.0
 x_high: 1.0
 y: null                # the observation; null: a true pose is drawn from the prior (seeded) and observed
 n: 2000
-n_train: 10000
+n_train: 100000       # joint samples (x, y) the conditional map is trained on (the paper's largest)
 iterations: 4000
+ema_decay: 0.995      # the map uses an exponential average of the weights (optimizer.ema_decay follows it)
 exact:
   nx: 400              # grid cells in x
   ntheta: 720          # grid points in theta

@@ -14,6 +14,7 @@ y: [1.0, 0.0, 0.0, 0.7071067811865476]
 n: 2000
 n_train: 100000       # joint samples; 10^5 (the paper's largest): the posterior is so concentrated that 10^4 leave the map at y_obs under-resolved
 iterations: 4000
+ema_decay: 0.995      # the map uses an exponential average of the weights (optimizer.ema_decay follows it)
 exact:
   n: 200000            # weighted proposals of the exact importance sampler
 plot_components: [[1, 1], [1, 2], [2, 1]]   # (row, column), 0-based: R22, R23, R32 in the paper's 1-based names

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from otm.config import (parse_network, parse_optimizer, parse_run,
+from otm.config import (parse_network, parse_title, parse_optimizer, parse_run,
                         require, to_container, _float, _int)
 from otm.filtering.conditional import ConditionalMap, joint_training_data
 from otm.filtering.enkf import enkf_update_manifold
@@ -50,7 +50,7 @@ CHECKPOINT = "checkpoint.pt"
 #: sensor name -> the manifold it lives on
 SENSOR_MANIFOLD = {"circle_range": "s1", "pose_range": "se2", "rotation": "so3",
                    "linear_gaussian": "euclidean"}
-_COMMON = {"name", "manifold", "mode", "sensor", "noise_std", "y", "n", "iterations"}
+_COMMON = {"name", "manifold", "mode", "sensor", "noise_std", "y", "n", "iterations", "ema_decay"}
 _SENSOR_KEYS = {"circle_range": {"ell"}, "pose_range": {"x_low", "x_high"}, "rotation": set(),
                 "linear_gaussian": {"m0", "P0", "H"}}
 _MODE_KEYS = {"static": {"n_train", "exact", "plot_components"},
@@ -139,6 +139,7 @@ class FilterExperiment:
         self.repeats = _int(ev, "repeats", "eval.", 1)
         self.mode_radius = _float(ev, "mode_radius", "eval.", positive=True)
         self.monitor_every = _int(ev, "every", "eval.", 0)
+        self.title = parse_title(c)
         self.s = self._parse_settings(mc, mode, sensor)
 
     # ---- validation ---------------------------------------------------------------------
@@ -239,8 +240,8 @@ class FilterExperiment:
 
     def to_device(self, data: TrainData) -> TrainData:
         dev = self.device
-        return TrainData(p=data.p.to(dev), q=data.q.to(dev), p_cond=data.p_cond.to(dev),
-                         q_cond=data.q_cond.to(dev))
+        return replace(data, p=data.p.to(dev), q=data.q.to(dev), p_cond=data.p_cond.to(dev),
+                       q_cond=data.q_cond.to(dev))
 
 
 # ---- shared pieces ----------------------------------------------------------------------
@@ -474,14 +475,17 @@ def run_static(exp: FilterExperiment, out_dir: Path) -> dict:
     from otm.plots import filtering as fplots
 
     if s.sensor == "circle_range":
-        fplots.plot_s1_static(out_dir, model.ell, arrays, modes, s.exact["n_grid"])
+        fplots.plot_s1_static(out_dir, model.ell, arrays, modes, s.exact["n_grid"], title=exp.title or "S1")
     elif s.sensor == "pose_range":
         h_true = None if x_true is None else float(model.h(x_true[None])[0, 0])
-        fplots.plot_se2_static(out_dir, arrays, _native(model.h(prior)[:, 0]), _native(model.h(ot)[:, 0]), h_true)
+        fplots.plot_se2_static(out_dir, arrays, _native(model.h(prior)[:, 0]), _native(model.h(ot)[:, 0]), h_true,
+                               title=exp.title or "SE(2)")
     elif s.sensor == "rotation":
-        fplots.plot_so3_static(out_dir, arrays, _native(modes), s.plot_components or [(1, 1), (1, 2), (2, 1)])
+        fplots.plot_so3_static(out_dir, arrays, _native(modes), s.plot_components or [(1, 1), (1, 2), (2, 1)],
+                               title=exp.title or "SO(3)")
     elif s.sensor == "linear_gaussian" and m.dim == 1:
-        fplots.plot_linear_gaussian(out_dir, arrays, extra["exact_mean"][0], extra["exact_cov"][0][0])
+        fplots.plot_linear_gaussian(out_dir, arrays, extra["exact_mean"][0], extra["exact_cov"][0][0],
+                                    title=exp.title or "R^1")
     log.info("energy distance / floor to the exact posterior: OT %.2f, SIR %.2f (prior %.2f)%s",
              numbers["ed_ot_ratio"], numbers["ed_sir_ratio"], numbers["ed_prior_ratio"],
              "" if modes is None else f"; mode masses OT {numbers['mode_mass']['ot']}, "
@@ -628,6 +632,8 @@ def run_dynamic(exp: FilterExperiment, out_dir: Path) -> dict:
         mse = {k: torch.stack([r[f"sq_err_{k}"] for r in sims]).mean(0) for k in FILTERS}
         numbers["setups"][name] = {"u_filter": u, "mse": {k: v.tolist() for k, v in mse.items()},
                                    "mse_time_avg": {k: float(v.mean()) for k, v in mse.items()}}
+        avg = numbers["setups"][name]["mse_time_avg"]
+        numbers["setups"][name]["ot_over_sir"] = avg["ot"] / avg["sir"] if avg["sir"] > 0 else None
         first = sims[0]
         arrays[f"{name}_true"] = _native(first["truth"])
         arrays[f"{name}_obs"] = _native(first["obs"])
@@ -640,7 +646,7 @@ def run_dynamic(exp: FilterExperiment, out_dir: Path) -> dict:
 
     from otm.plots import filtering as fplots
 
-    fplots.plot_dynamic(out_dir, arrays, list(s.u_filter), {k: v for k, v in s.u_filter.items()}, s.u_true)
+    fplots.plot_dynamic(out_dir, arrays, list(s.u_filter), dict(s.u_filter), s.u_true, title=exp.title or "S1 dynamic")
     for name, v in numbers["setups"].items():
         log.info("setup %s: time-averaged MSE of d(theta, 0): OT %.4f, EnKF %.4f, SIR %.4f", name,
                  v["mse_time_avg"]["ot"], v["mse_time_avg"]["enkf"], v["mse_time_avg"]["sir"])

@@ -23,6 +23,9 @@ class Manifold(ABC):
     point_shape: tuple[int, ...] = ()
     #: which renderer in :mod:`otm.plots` draws this manifold ("generic" if none)
     renderer: str = "generic"
+    #: largest geodesic distance between two points (None: unbounded). An optimal potential
+    #: moves no point farther, so |grad phi| <= diameter (used by the Lipschitz penalty)
+    diameter: float | None = None
 
     @property
     @abstractmethod

@@ -33,6 +33,7 @@ class Circle(Manifold):
 
     name = "s1"
     point_shape = ()
+    diameter = math.pi
     renderer = "circle"
 
     @property

@@ -103,6 +103,7 @@ class SO3(Manifold):
 
     name = "so3"
     point_shape = (3, 3)
+    diameter = math.sqrt(2.0) * math.pi  # d = sqrt(2) |angle|, angle <= pi
     renderer = "rotation"
 
     @property

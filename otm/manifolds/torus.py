@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 from otm.manifolds.base import Manifold
@@ -19,6 +21,7 @@ class Torus(Manifold):
             raise ValueError(f"torus dimension must be >= 1, got {dim}")
         self.dim = int(dim)
         self.point_shape = (self.dim,)
+        self.diameter = math.pi * math.sqrt(self.dim)
 
     @property
     def tangent_dim(self):

@@ -11,7 +11,7 @@ import numpy as np
 import torch
 
 from otm import metrics
-from otm.config import (ConfigError, parse_eval, parse_network, parse_run,
+from otm.config import (ConfigError, parse_eval, parse_network, parse_run, parse_title,
                         parse_optimizer, require, to_container, _int)
 from otm.distributions import DistributionConfigError, build_distribution
 from otm.manifolds import build_manifold
@@ -131,7 +131,7 @@ def run_training(cfg, out_dir: Path) -> dict:
         {"iteration": trainer.history.iterations, "objective": trainer.history.objective}) + "\n")
     from otm.plots import plot_transport
 
-    title = f"OT on {type(exp.manifold).__name__}"
+    title = parse_title(exp.cfg) or f"OT on {type(exp.manifold).__name__}"
     plot_transport(exp.manifold, samples, out_dir, title=title)
     log.info("energy distance / floor: forward %.2f, backward %.2f; cost / exact: forward %.3f, backward %.3f",
              numbers["ed_forward_ratio"], numbers["ed_backward_ratio"], numbers["cost_forward_ratio"],

@@ -35,6 +35,7 @@ class OptimizerSettings:
     phi_batch_size: int = 0  # batch of the phi-step; 0: batch_size
     inner_steps: int = 10
     iterations: int = 5000
+    lipschitz_penalty: float = 0.0  # weight of E[relu(|grad phi| - diameter)^2] in the phi-step; 0 disables
     ema_decay: float = 0.0  # exponential averaging of the weights for evaluation; 0 disables
     average_from: float = 1.0  # uniform (Polyak) averaging over the iterations after this fraction; 1 disables
     select_every: int = 0  # score held-out samples every this many iterations and keep the best; 0 disables
@@ -216,6 +217,8 @@ class Trainer:
             cost = 0.5 * m.sq_dist(moved, q).mean()
         phi_p, phi_moved = self.phi(p, pc).mean(), self.phi(moved, qc).mean()
         loss_phi = phi_moved - phi_p  # maximise J in phi
+        if s.lipschitz_penalty and m.diameter:
+            loss_phi = loss_phi + s.lipschitz_penalty * self.lipschitz_excess(p, pc, moved, qc)
         self.opt_phi.zero_grad(set_to_none=True)
         loss_phi.backward()
         self.opt_phi.step()
@@ -225,6 +228,19 @@ class Trainer:
             self.ema[0].update(self.phi)
             self.ema[1].update(self.field)
         return (cost - loss_phi).detach()
+
+    def lipschitz_excess(self, p, pc, moved, qc) -> torch.Tensor:
+        """E[relu(|grad phi|_g - diameter)^2] on both batches: an optimal phi moves no point farther
+        than the diameter; unconstrained, the linear phi-objective can steepen phi without bound
+        where U cannot follow (the concentrated SO(3) posterior: J ~ 1e9 without, ~4 with it)."""
+        m = self.manifold
+        g = m.metric_diag()
+        excess = []
+        for z, c in ((p, pc), (moved, qc)):
+            grad = m.riemannian_grad(lambda w: self.phi(w, c), z, create_graph=True)
+            norm = ((grad * grad) * g.to(grad)).sum(-1).clamp_min(1e-12).sqrt()
+            excess.append(torch.relu(norm - m.diameter).pow(2).mean())
+        return 0.5 * (excess[0] + excess[1])
 
     def _handle_signal(self, signum, frame):
         self._stop_signal = signum

@@ -1,0 +1,7 @@
+# @package _global_
+# Paper Fig. OT-FPF-SO2-dynamic: particle trajectories with the truth for known and unknown
+# velocity, and MSE against time for EnKF, SIR and OT over 10 simulations.
+# otm filter +experiment=paper_filter_s1_dynamic
+defaults:
+  - override /model: s1_dynamic
+title: "Fig. OT-FPF-SO2-dynamic"

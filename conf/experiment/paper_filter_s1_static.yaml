@@ -1,0 +1,6 @@
+# @package _global_
+# Paper Fig. OT-FPF-SO2-static: the room, robot and ray; prior / exact / OT / SIR posteriors.
+# otm filter +experiment=paper_filter_s1_static
+defaults:
+  - override /model: s1_static
+title: "Fig. OT-FPF-SO2-static: heading from one range reading"

@@ -1,0 +1,7 @@
+# @package _global_
+# Paper Fig. OT-SO(3): four components of R along the geodesics from P to Q.
+# otm train +experiment=paper_ot_so3
+defaults:
+  - override /manifold: so3
+  - override /distribution: so3
+title: "Fig. OT-SO(3): components of R along the trajectory"
