@@ -65,6 +65,32 @@ def _resume_overrides(args: list[str]) -> list[str]:
     return [*previous, *rest, f"resume={run_dir.resolve()}", f"hydra.run.dir={run_dir.resolve()}"]
 
 
+#: files that mark a folder as holding a run (a new run never writes into it without resume=)
+_RUN_FILES = ("checkpoint.pt", "metrics.json")
+
+
+def _previous_run(run_dir: Path) -> str | None:
+    """The first run file already in run_dir, or None."""
+    return next((f for f in _RUN_FILES if (run_dir / f).exists()), None)
+
+
+def _write_failure(out_dir: Path, command: str, error: Exception) -> None:
+    """metrics.json of a run that stopped on a numerical fault."""
+    import json
+
+    iteration = getattr(error, "iteration", None)
+    (out_dir / "metrics.json").write_text(json.dumps(
+        {"status": "failed", "command": command, "error": str(error), "iteration": iteration,
+         "checkpoint": str(out_dir / "checkpoint.pt") if (out_dir / "checkpoint.pt").exists() else None},
+        indent=2) + "\n")
+
+
+def _explicit_run_dir(args: list[str]) -> Path | None:
+    """hydra.run.dir=... from the command line (the last one), for a single run."""
+    dirs = [a.split("=", 1)[1] for a in args if a.startswith("hydra.run.dir=")]
+    return Path(dirs[-1]).expanduser() if dirs and not {"-m", "--multirun"} & set(args) else None
+
+
 def _task(command: str):
     def task(cfg) -> float | None:
         from hydra.core.hydra_config import HydraConfig
@@ -74,6 +100,12 @@ def _task(command: str):
         from otm.transport.trainer import NumericalFault, TrainingInterrupted
 
         out_dir = Path(HydraConfig.get().runtime.output_dir)
+        if not cfg.get("resume"):
+            taken = _previous_run(out_dir)
+            if taken:
+                _say(logging.ERROR, f"error: {out_dir} already holds a run ({taken}); continue it with "
+                                    f"`otm {command} resume={out_dir}` or choose another hydra.run.dir")
+                sys.exit(EXIT_USAGE)
         try:
             if command == "train":
                 from otm.transport.run import run_training
@@ -91,7 +123,10 @@ def _task(command: str):
             _say(logging.WARNING, f"{e}; checkpoint saved. Resume with: otm {command} resume={out_dir}")
             sys.exit(128 + e.signum)
         except NumericalFault as e:
-            _say(logging.ERROR, f"{e}; the last good checkpoint is kept in {out_dir}")
+            kept = (f"the last good checkpoint is kept in {out_dir}" if (out_dir / "checkpoint.pt").exists()
+                    else "no checkpoint had been written yet")
+            _say(logging.ERROR, f"{e}; {kept}; the failure is recorded in {out_dir / 'metrics.json'}")
+            _write_failure(out_dir, command, e)
             sys.exit(1)
 
     return task
@@ -107,7 +142,13 @@ def main(argv: list[str] | None = None) -> None:
         _fail(f"unknown command {command!r}; commands: {', '.join(COMMANDS)}\n\n{usage()}")
     if not CONF_DIR.is_dir():
         _fail(f"config folder {CONF_DIR} not found (install with `pip install -e .` from the repository)")
+    resuming = any(a.startswith("resume=") for a in args)
     args = _resume_overrides(args)
+    explicit = None if resuming else _explicit_run_dir(args)
+    if explicit is not None and _previous_run(explicit):
+        # refuse before Hydra writes its .hydra/ files over the earlier run's
+        _fail(f"hydra.run.dir={explicit} already holds a run ({_previous_run(explicit)}); continue it with "
+              f"`otm {command} resume={explicit}` or choose another folder")
     import hydra
 
     sys.argv = [f"otm-{command}", *args]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any
@@ -34,6 +35,7 @@ def _int(cfg: Mapping, key: str, prefix: str, minimum: int | None = None) -> int
 def _float(cfg: Mapping, key: str, prefix: str, positive: bool = False) -> float:
     v = cfg.get(key)
     require(isinstance(v, (int, float)) and not isinstance(v, bool), f"{prefix}{key}", v, "must be a number")
+    require(math.isfinite(v), f"{prefix}{key}", v, "must be finite")
     if positive:
         require(v > 0, f"{prefix}{key}", v, "must be > 0")
     return float(v)

@@ -114,3 +114,69 @@ def test_bad_value_fails_with_one_line(workdir):
     assert "optimizer.lr" in proc.stderr and "Traceback" not in proc.stderr
     proc = run_otm(["train", "manifold=s1", "distribution=so3"], workdir, check=False)
     assert proc.returncode == 2 and "distribution.manifold" in proc.stderr
+
+
+def test_new_run_never_writes_into_an_existing_run_folder(workdir):
+    run_dir = workdir / "taken"
+    run_otm(["train", *TINY, f"hydra.run.dir={run_dir}"], workdir)
+    before = {p.name: p.read_bytes() for p in [run_dir / "metrics.json", run_dir / "checkpoint.pt",
+                                                run_dir / ".hydra" / "config.yaml"]}
+    proc = run_otm(["train", *TINY, "seed=5", f"hydra.run.dir={run_dir}"], workdir, check=False)
+    assert proc.returncode == 2
+    lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("otm: error:")]
+    assert len(lines) == 1 and "already holds a run" in lines[0] and "resume=" in lines[0]
+    assert "Traceback" not in proc.stderr
+    after = {p.name: p.read_bytes() for p in [run_dir / "metrics.json", run_dir / "checkpoint.pt",
+                                               run_dir / ".hydra" / "config.yaml"]}
+    assert after == before
+
+
+def test_numerical_fault_stops_keeps_checkpoint_and_records_failure(workdir):
+    """lr = 300 blows the Euclidean networks up within a few iterations (seed 0: at iteration 4)."""
+    run_dir = workdir / "nan"
+    proc = run_otm(["train", "manifold=euclidean", *TINY, "optimizer.lr=300", "optimizer.lr_final=300",
+                    "optimizer.schedule=constant", "optimizer.iterations=50", "optimizer.log_every=1",
+                    "checkpoint_every=1", f"hydra.run.dir={run_dir}"], workdir, check=False)
+    assert proc.returncode == 1
+    assert "non-finite objective or gradient at iteration" in proc.stderr and "Traceback" not in proc.stderr
+    m = json.loads((run_dir / "metrics.json").read_text())
+    assert m["status"] == "failed" and m["iteration"] >= 2 and "non-finite" in m["error"]
+    state = torch.load(run_dir / "checkpoint.pt", weights_only=True)["trainer"]
+    assert state["iteration"] < m["iteration"]
+    assert all(torch.isfinite(v).all() for v in state["phi"].values())
+
+
+def _one_error_line(proc) -> str:
+    lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("otm: error:")]
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    return lines[0]
+
+
+def test_resume_refuses_checkpoint_of_another_network_shape(workdir):
+    run_dir = workdir / "run"
+    run_otm(["train", *TINY, f"hydra.run.dir={run_dir}"], workdir)
+    before = (run_dir / "checkpoint.pt").read_bytes()
+    proc = run_otm(["train", f"resume={run_dir}", "network.width=16"], workdir, check=False)
+    assert proc.returncode == 2
+    assert "network" in _one_error_line(proc)
+    assert (run_dir / "checkpoint.pt").read_bytes() == before
+
+
+def test_resume_refuses_code_payload_and_corrupt_checkpoint(workdir):
+    import pickle
+
+    class Payload:
+        def __reduce__(self):
+            return (exec, ("open(%r, 'w').write('pwned')" % str(workdir / "ran"),))
+
+    run_dir = workdir / "run"
+    run_otm(["train", *TINY, f"hydra.run.dir={run_dir}"], workdir)
+    ckpt = run_dir / "checkpoint.pt"
+    good = ckpt.read_bytes()
+    for bad in (pickle.dumps({"trainer": Payload()}), good[: len(good) // 3]):
+        ckpt.write_bytes(bad)
+        proc = run_otm(["train", f"resume={run_dir}"], workdir, check=False)
+        assert proc.returncode == 2
+        assert "checkpoint.pt" in _one_error_line(proc)
+        assert ckpt.read_bytes() == bad  # refused, nothing overwritten
+    assert not (workdir / "ran").exists()

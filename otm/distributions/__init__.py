@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 
 from otm.distributions.components import (Distribution, GeodesicLoop, Gaussian, Mixture,
                                           TransportProblem, Uniform)
+from otm.distributions.samples import SampleFileError, Samples, load_samples
 from otm.manifolds import Manifold
 
 #: config ``kind`` -> (class, allowed parameter keys)
@@ -13,11 +15,19 @@ KINDS: dict[str, tuple[type, tuple[str, ...]]] = {
     "uniform": (Uniform, ("low", "high")),
     "gaussian": (Gaussian, ("mean", "scale")),
     "loop": (GeodesicLoop, ("base", "direction", "period")),
+    "samples": (Samples, ("path",)),
 }
 
 
 class DistributionConfigError(ValueError):
     """A distribution config that cannot be built; the message names the key."""
+
+
+def _finite_numbers(value) -> bool:
+    """A finite number, or a non-empty flat list of them (every distribution parameter is one)."""
+    vals = value if isinstance(value, (list, tuple)) else [value]
+    return len(vals) > 0 and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                                 for v in vals)
 
 
 def build_distribution(manifold: Manifold, spec: Mapping, key: str) -> Distribution:
@@ -29,9 +39,13 @@ def build_distribution(manifold: Manifold, spec: Mapping, key: str) -> Distribut
             raise DistributionConfigError(f"{key}.components: a mixture needs a non-empty mapping name -> component")
         parts, weights = [], []
         for name, c in comps.items():
+            if not isinstance(c, Mapping):
+                raise DistributionConfigError(f"{key}.components.{name}={c!r}: must be a component mapping")
             w = c.get("weight", None)
             if w is None:
                 raise DistributionConfigError(f"{key}.components.{name}.weight: missing (each component needs a weight)")
+            if isinstance(w, (list, tuple)) or not _finite_numbers(w):
+                raise DistributionConfigError(f"{key}.components.{name}.weight={w!r}: must be a number in [0, 1]")
             parts.append(build_distribution(manifold, {k: v for k, v in c.items() if k != "weight"},
                                             f"{key}.components.{name}"))
             weights.append(float(w))
@@ -47,6 +61,17 @@ def build_distribution(manifold: Manifold, spec: Mapping, key: str) -> Distribut
     extra = sorted(set(params) - set(allowed))
     if extra:
         raise DistributionConfigError(f"{key}.{extra[0]}: not a parameter of {kind!r}, allowed: {', '.join(allowed)}")
+    if kind == "samples":
+        path = params.get("path")
+        if not isinstance(path, str) or not path:
+            raise DistributionConfigError(f"{key}.path={path!r}: set it to a .npy, .npz or .csv file of samples")
+        try:
+            return Samples(manifold, path)
+        except SampleFileError as e:
+            raise DistributionConfigError(f"{key}.path: {e}") from e
+    for k, v in params.items():
+        if not _finite_numbers(v):
+            raise DistributionConfigError(f"{key}.{k}={v!r}: must be a finite number or a list of them")
     if "scale" in params:
         scales = params["scale"] if isinstance(params["scale"], (list, tuple)) else [params["scale"]]
         if any(float(s) <= 0 for s in scales):
@@ -57,5 +82,5 @@ def build_distribution(manifold: Manifold, spec: Mapping, key: str) -> Distribut
         raise DistributionConfigError(f"{key}: {e}") from e
 
 
-__all__ = ["Distribution", "Uniform", "Gaussian", "GeodesicLoop", "Mixture", "TransportProblem",
-           "build_distribution", "DistributionConfigError", "KINDS"]
+__all__ = ["Distribution", "Uniform", "Gaussian", "GeodesicLoop", "Mixture", "Samples", "TransportProblem",
+           "build_distribution", "load_samples", "DistributionConfigError", "SampleFileError", "KINDS"]

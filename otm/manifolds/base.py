@@ -108,11 +108,12 @@ class Manifold(ABC):
         return z
 
     def validate_points(self, z: torch.Tensor, atol: float = 1e-4) -> str | None:
-        """None if z holds valid points, else a short reason."""
+        """None if z holds valid points, else a short reason naming the first bad row (counted from 1)."""
         if tuple(z.shape[1:]) != tuple(self.point_shape):
             return f"expected points of shape (n, {', '.join(map(str, self.point_shape))}), got {tuple(z.shape)}"
-        if not torch.isfinite(z).all():
-            return "non-finite values"
+        bad = torch.nonzero(~torch.isfinite(z.reshape(z.shape[0], -1)).all(-1))
+        if len(bad):
+            return f"row {int(bad[0, 0]) + 1}: non-finite value"
         return None
 
     def chordal_pair_sum(self, a: torch.Tensor, b: torch.Tensor) -> float | None:

@@ -18,9 +18,9 @@ def wrap_angle(a: torch.Tensor) -> torch.Tensor:
 
 
 def check_angles(a: torch.Tensor, atol: float, what: str = "angles") -> str | None:
-    """None if every angle lies in [0, 2pi) up to atol, else the reason with the first bad row."""
+    """None if every angle lies in [0, 2pi) up to atol, else the reason with the first bad row (from 1)."""
     bad = torch.nonzero((a < -atol) | (a > TWO_PI + atol))
-    return f"row {int(bad[0, 0])}: {what} outside [0, 2pi)" if len(bad) else None
+    return f"row {int(bad[0, 0]) + 1}: {what} outside [0, 2pi)" if len(bad) else None
 
 
 def angle_diff(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:

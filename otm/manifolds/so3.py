@@ -152,5 +152,5 @@ class SO3(Manifold):
         err = (z.transpose(-1, -2) @ z - eye).abs().amax(dim=(-1, -2))
         bad = torch.nonzero((err > atol) | ((torch.det(z) - 1).abs() > atol))
         if len(bad):
-            return f"row {int(bad[0, 0])}: not a rotation (R^T R != I or det != 1)"
+            return f"row {int(bad[0, 0]) + 1}: not a rotation (R^T R != I or det != 1)"
         return None

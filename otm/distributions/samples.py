@@ -1,0 +1,109 @@
+"""User samples read from .npy, .npz or .csv files and checked against the manifold."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from otm.distributions.components import Distribution
+from otm.manifolds import Manifold
+
+
+class SampleFileError(ValueError):
+    """A sample file that cannot be used; the message names the file, the row and the problem."""
+
+
+def _read_csv(path: Path) -> np.ndarray:
+    """Rows of comma-separated numbers; blank lines and lines starting with # are skipped."""
+    rows, width = [], None
+    for line_no, line in enumerate(path.read_text().splitlines(), start=1):
+        text = line.strip()
+        if not text or text.startswith("#"):
+            continue
+        fields = [f.strip() for f in text.split(",")]
+        try:
+            values = [float(f) for f in fields]
+        except ValueError:
+            bad = next(f for f in fields if not _is_float(f))
+            raise SampleFileError(f"{path}: row {line_no}: {bad!r} is not a number") from None
+        if width is None:
+            width = len(values)
+        elif len(values) != width:
+            raise SampleFileError(f"{path}: row {line_no}: {len(values)} values, the first row has {width}")
+        rows.append(values)
+    if not rows:
+        raise SampleFileError(f"{path}: no rows")
+    return np.asarray(rows, dtype=np.float64)
+
+
+def _is_float(text: str) -> bool:
+    try:
+        float(text)
+        return True
+    except ValueError:
+        return False
+
+
+def _read_array(path: Path) -> np.ndarray:
+    suffix = path.suffix.lower()
+    if suffix == ".csv":
+        return _read_csv(path)
+    try:
+        if suffix == ".npy":
+            arr = np.load(path, allow_pickle=False)
+        elif suffix == ".npz":
+            with np.load(path, allow_pickle=False) as z:
+                keys = list(z.files)
+                if len(keys) != 1 and "samples" not in keys:
+                    raise SampleFileError(f"{path}: holds arrays {keys}; keep one, or name it 'samples'")
+                arr = z["samples" if "samples" in keys else keys[0]]
+        else:
+            raise SampleFileError(f"{path}: unsupported file type {suffix!r} (use .npy, .npz or .csv)")
+    except (ValueError, OSError) as e:
+        if isinstance(e, SampleFileError):
+            raise
+        raise SampleFileError(f"{path}: cannot be read as {suffix} ({e})") from e
+    if not np.issubdtype(arr.dtype, np.number) or np.issubdtype(arr.dtype, np.complexfloating):
+        raise SampleFileError(f"{path}: holds {arr.dtype} values, expected real numbers")
+    return arr.astype(np.float64)
+
+
+def load_samples(manifold: Manifold, path: str | Path) -> torch.Tensor:
+    """Points in the manifold's native representation from a file: one point per row.
+
+    A row holds prod(point_shape) numbers (S1: the angle; SE(2): x, y, theta; SO(3): the 9 entries
+    of R, row-major; .npy/.npz may also be shaped (n, *point_shape)). Angles must lie in [0, 2pi)
+    and rotations must be orthogonal with det 1 (tolerance 1e-4); rows are counted from 1.
+    """
+    path = Path(path).expanduser()
+    if not path.is_file():
+        raise SampleFileError(f"{path}: no such file")
+    arr = _read_array(path)
+    if arr.ndim == 0 or arr.shape[0] < 2:
+        raise SampleFileError(f"{path}: needs at least 2 rows (points), got shape {arr.shape}")
+    per_point = math.prod(manifold.point_shape)
+    n = arr.shape[0]
+    if arr.reshape(n, -1).shape[1] != per_point:
+        raise SampleFileError(f"{path}: each row must hold {per_point} number(s) for {manifold} (a point is "
+                              f"{manifold.point_shape or 'a scalar'}), got shape {arr.shape}")
+    z = torch.from_numpy(arr.reshape(n, *manifold.point_shape))
+    reason = manifold.validate_points(z)
+    if reason is not None:
+        raise SampleFileError(f"{path}: {reason}")
+    return z.to(torch.get_default_dtype())
+
+
+class Samples(Distribution):
+    """The empirical distribution of user samples; draws resample the rows with replacement."""
+
+    def __init__(self, manifold: Manifold, path: str):
+        super().__init__(manifold)
+        self.path = str(path)
+        self.points = load_samples(manifold, path)
+
+    def sample(self, n, generator=None):
+        idx = torch.randint(self.points.shape[0], (n,), generator=generator)
+        return self.points[idx]
