@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import subprocess
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+
+from seed_tables import cell, run_jobs, summarise, write_table
 
 CASES = {
     "S1 Gaussians (1)": ["manifold=s1"],
@@ -53,29 +53,23 @@ def main() -> None:
     root = a.out or Path("outputs/accuracy") / time.strftime("%Y-%m-%d_%H-%M-%S")
     root.mkdir(parents=True, exist_ok=True)
     jobs = [(c, s) for c in a.cases for s in a.seeds]
-    with ThreadPoolExecutor(a.jobs) as pool:
-        results = list(pool.map(lambda cs: run_one(*cs, a.overrides, root), jobs))
-    rows = ["| case | command | ED fwd / floor | ED bwd / floor | cost fwd / exact | cost bwd / exact "
-            "| map RMS fwd / bwd (rad) | train time (s) |", "|---|---|---|---|---|---|---|---|"]
-    table = {}
+    results = run_jobs(lambda c, s: run_one(c, s, a.overrides, root), jobs, a.jobs)
+    header = ["case", "command", "ED fwd / floor", "ED bwd / floor", "cost fwd / exact", "cost bwd / exact",
+              "map RMS fwd / bwd (rad)", "train time (s)"]
+    rows, table = [], {}
     for case in a.cases:
         ok = [r for r in results if r["case"] == case and "error" not in r]
         if not ok:
-            rows.append(f"| {case} | failed | | | | | | |")
+            rows.append(f"| {case} | failed |" + " |" * (len(header) - 2))
             continue
-        med = {k: statistics.median(r[k] for r in ok) for k in KEYS if all(k in r for r in ok)}
-        rng = {k: (min(r[k] for r in ok), max(r[k] for r in ok)) for k in med}
-        table[case] = {"median": med, "range": rng, "seeds": [r["seed"] for r in ok]}
+        st = summarise(ok, KEYS)
+        table[case] = {"median_min_max": st, "seeds": [r["seed"] for r in ok]}
         cmd = "`otm train " + " ".join(CASES[case] + a.overrides) + "`"
-        fmt = lambda k, p=2: f"{med[k]:.{p}f} ({rng[k][0]:.{p}f}–{rng[k][1]:.{p}f})"
-        rms = (f"{med['map_rms_forward']:.3f} / {med['map_rms_backward']:.3f}" if "map_rms_forward" in med else "–")
-        rows.append(f"| {case} | {cmd} | {fmt('ed_forward_ratio')} | {fmt('ed_backward_ratio')} | "
-                    f"{fmt('cost_forward_ratio', 3)} | {fmt('cost_backward_ratio', 3)} | {rms} | "
-                    f"{med['train_wall_time_s']:.0f} |")
-    md = "\n".join(rows) + f"\n\nMedian (min–max) over seeds {a.seeds}; runs in {root}.\n"
-    (root / "accuracy.md").write_text(md)
-    (root / "accuracy.json").write_text(json.dumps({"table": table, "runs": results}, indent=2))
-    print(md)
+        rms = "–" if st["map_rms_forward"] is None else f"{st['map_rms_forward'][0]:.3f} / {st['map_rms_backward'][0]:.3f}"
+        rows.append(f"| {case} | {cmd} | {cell(st['ed_forward_ratio'])} | {cell(st['ed_backward_ratio'])} | "
+                    f"{cell(st['cost_forward_ratio'], 3)} | {cell(st['cost_backward_ratio'], 3)} | {rms} | "
+                    f"{st['train_wall_time_s'][0]:.0f} |")
+    print(write_table(root, "accuracy", header, rows, a.seeds, {"table": table, "runs": results}))
 
 
 if __name__ == "__main__":

@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import subprocess
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+
+from seed_tables import cell, run_jobs, summarise, write_table
 
 CASES = {"S1 static": ["model=s1_static", "model.y=null"],
          "SE(2) static": ["model=se2_static", "model.y=null"],
@@ -64,30 +64,22 @@ def main() -> None:
     root.mkdir(parents=True, exist_ok=True)
     seeds = {c: a.seeds or DEFAULT_SEEDS[c] for c in a.cases}
     jobs = [(c, s) for c in a.cases for s in seeds[c]]
-    with ThreadPoolExecutor(a.jobs) as pool:
-        results = list(pool.map(lambda cs: run_one(*cs, a.overrides, root), jobs))
+    results = run_jobs(lambda c, s: run_one(c, s, a.overrides, root), jobs, a.jobs)
     keys = ["ed_ot_ratio", "ed_sir_ratio", "mode_gap", "ed_final_over_best", "train_wall_time_s"]
-    rows = ["| case | command | OT ED / floor | SIR ED / floor | max mode-mass gap OT vs exact "
-            "| final / best ED | train time (s) |", "|---|---|---|---|---|---|---|"]
-    table = {}
+    header = ["case", "command", "OT ED / floor", "SIR ED / floor", "max mode-mass gap OT vs exact",
+              "final / best ED", "train time (s)"]
+    rows, table = [], {}
     for case in a.cases:
         ok = [r for r in results if r["case"] == case and "error" not in r]
         if not ok:
-            rows.append(f"| {case} | failed | | | | | |")
+            rows.append(f"| {case} | failed |" + " |" * (len(header) - 2))
             continue
-        cells = {}
-        for k in keys:
-            vals = [r[k] for r in ok if r.get(k) is not None]
-            cells[k] = ((statistics.median(vals), min(vals), max(vals)) if vals else None)
-        table[case] = {"median_min_max": cells, "seeds": [r["seed"] for r in ok]}
-        fmt = lambda k, p=2: "–" if cells[k] is None else f"{cells[k][0]:.{p}f} ({cells[k][1]:.{p}f}–{cells[k][2]:.{p}f})"
+        st = summarise(ok, keys)
+        table[case] = {"median_min_max": st, "seeds": [r["seed"] for r in ok]}
         cmd = "`otm filter " + " ".join(CASES[case] + a.overrides) + "`"
-        rows.append(f"| {case} | {cmd} | {fmt('ed_ot_ratio')} | {fmt('ed_sir_ratio')} | {fmt('mode_gap', 3)} | "
-                    f"{fmt('ed_final_over_best')} | {cells['train_wall_time_s'][0]:.0f} |")
-    md = "\n".join(rows) + f"\n\nMedian (min–max) over seeds {seeds}; runs in {root}.\n"
-    (root / "filter_accuracy.md").write_text(md)
-    (root / "filter_accuracy.json").write_text(json.dumps({"table": table, "runs": results}, indent=2))
-    print(md)
+        rows.append(f"| {case} | {cmd} | {cell(st['ed_ot_ratio'])} | {cell(st['ed_sir_ratio'])} | "
+                    f"{cell(st['mode_gap'], 3)} | {cell(st['ed_final_over_best'])} | {st['train_wall_time_s'][0]:.0f} |")
+    print(write_table(root, "filter_accuracy", header, rows, seeds, {"table": table, "runs": results}))
 
 
 if __name__ == "__main__":

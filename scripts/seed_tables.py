@@ -1,0 +1,41 @@
+"""Shared pieces of the accuracy scripts: run (case, seed) jobs in parallel and tabulate median (min-max)."""
+
+from __future__ import annotations
+
+import json
+import statistics
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Callable
+
+
+def run_jobs(fn: Callable[[str, int], dict], jobs: list[tuple[str, int]], n_jobs: int) -> list[dict]:
+    """fn(case, seed) for every job, n_jobs at a time, results in job order."""
+    with ThreadPoolExecutor(n_jobs) as pool:
+        return list(pool.map(lambda cs: fn(*cs), jobs))
+
+
+def summarise(runs: list[dict], keys: list[str]) -> dict[str, tuple[float, float, float] | None]:
+    """key -> (median, min, max) over the runs that report it (None where none does)."""
+    out = {}
+    for k in keys:
+        vals = [r[k] for r in runs if r.get(k) is not None]
+        out[k] = (statistics.median(vals), min(vals), max(vals)) if vals else None
+    return out
+
+
+def cell(stats: tuple[float, float, float] | None, digits: int = 2) -> str:
+    """'median (min–max)' or '–'."""
+    if stats is None:
+        return "–"
+    med, lo, hi = stats
+    return f"{med:.{digits}f} ({lo:.{digits}f}–{hi:.{digits}f})"
+
+
+def write_table(root: Path, stem: str, header: list[str], rows: list[str], seeds, payload: dict) -> str:
+    """root/<stem>.md (the table) and root/<stem>.json (payload); returns the markdown."""
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header), *rows]
+    md = "\n".join(lines) + f"\n\nMedian (min–max) over seeds {seeds}; runs in {root}.\n"
+    (root / f"{stem}.md").write_text(md)
+    (root / f"{stem}.json").write_text(json.dumps(payload, indent=2))
+    return md

@@ -1,0 +1,42 @@
+"""The accuracy scripts behind the README tables (`make accuracy`, `make filter-accuracy`), at tiny sizes."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from conftest import TINY
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run(script: str, args: list[str], cwd: Path) -> subprocess.CompletedProcess:
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / script), *args], cwd=cwd, capture_output=True,
+                          text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    return proc
+
+
+def test_accuracy_table(tmp_path):
+    out = tmp_path / "acc"
+    _run("accuracy.py", ["--cases", "S1 Gaussians (1)", "--seeds", "0", "1", "--out", str(out), "--", *TINY],
+         tmp_path)
+    md = (out / "accuracy.md").read_text()
+    assert md.count("| S1 Gaussians (1) |") == 1 and "failed" not in md
+    table = json.loads((out / "accuracy.json").read_text())["table"]["S1 Gaussians (1)"]
+    assert table["seeds"] == [0, 1]
+    med, lo, hi = table["median_min_max"]["ed_forward_ratio"]
+    assert lo <= med <= hi
+
+
+def test_filter_accuracy_table(tmp_path):
+    out = tmp_path / "facc"
+    _run("filter_accuracy.py", ["--cases", "S1 static", "--seeds", "0", "--out", str(out), "--",
+                                "model.iterations=20", "model.n=200", "model.n_train=256", "eval.repeats=2",
+                                "model.exact.n_grid=500"], tmp_path)
+    md = (out / "filter_accuracy.md").read_text()
+    assert md.count("| S1 static |") == 1 and "failed" not in md
+    runs = json.loads((out / "filter_accuracy.json").read_text())["runs"]
+    assert len(runs) == 1 and runs[0]["mode_mass"] is not None
