@@ -14,7 +14,7 @@ import sys
 import time
 from pathlib import Path
 
-from seed_tables import cell, run_jobs, summarise, write_table
+from seed_tables import cell, run_jobs, tabulate, write_table
 
 CASES = {
     "S1 Gaussians (1)": ["manifold=s1"],
@@ -56,19 +56,15 @@ def main() -> None:
     results = run_jobs(lambda c, s: run_one(c, s, a.overrides, root), jobs, a.jobs)
     header = ["case", "command", "ED fwd / floor", "ED bwd / floor", "cost fwd / exact", "cost bwd / exact",
               "map RMS fwd / bwd (rad)", "train time (s)"]
-    rows, table = [], {}
-    for case in a.cases:
-        ok = [r for r in results if r["case"] == case and "error" not in r]
-        if not ok:
-            rows.append(f"| {case} | failed |" + " |" * (len(header) - 2))
-            continue
-        st = summarise(ok, KEYS)
-        table[case] = {"median_min_max": st, "seeds": [r["seed"] for r in ok]}
+
+    def row(case: str, st: dict) -> str:
         cmd = "`otm train " + " ".join(CASES[case] + a.overrides) + "`"
         rms = "–" if st["map_rms_forward"] is None else f"{st['map_rms_forward'][0]:.3f} / {st['map_rms_backward'][0]:.3f}"
-        rows.append(f"| {case} | {cmd} | {cell(st['ed_forward_ratio'])} | {cell(st['ed_backward_ratio'])} | "
-                    f"{cell(st['cost_forward_ratio'], 3)} | {cell(st['cost_backward_ratio'], 3)} | {rms} | "
-                    f"{st['train_wall_time_s'][0]:.0f} |")
+        return (f"| {case} | {cmd} | {cell(st['ed_forward_ratio'])} | {cell(st['ed_backward_ratio'])} | "
+                f"{cell(st['cost_forward_ratio'], 3)} | {cell(st['cost_backward_ratio'], 3)} | {rms} | "
+                f"{st['train_wall_time_s'][0]:.0f} |")
+
+    rows, table = tabulate(a.cases, results, KEYS, len(header), row)
     print(write_table(root, "accuracy", header, rows, a.seeds, {"table": table, "runs": results}))
 
 

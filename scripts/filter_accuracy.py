@@ -17,7 +17,7 @@ import sys
 import time
 from pathlib import Path
 
-from seed_tables import cell, run_jobs, summarise, write_table
+from seed_tables import cell, run_jobs, tabulate, write_table
 
 CASES = {"S1 static": ["model=s1_static", "model.y=null"],
          "SE(2) static": ["model=se2_static", "model.y=null"],
@@ -68,17 +68,13 @@ def main() -> None:
     keys = ["ed_ot_ratio", "ed_sir_ratio", "mode_gap", "ed_final_over_best", "train_wall_time_s"]
     header = ["case", "command", "OT ED / floor", "SIR ED / floor", "max mode-mass gap OT vs exact",
               "final / best ED", "train time (s)"]
-    rows, table = [], {}
-    for case in a.cases:
-        ok = [r for r in results if r["case"] == case and "error" not in r]
-        if not ok:
-            rows.append(f"| {case} | failed |" + " |" * (len(header) - 2))
-            continue
-        st = summarise(ok, keys)
-        table[case] = {"median_min_max": st, "seeds": [r["seed"] for r in ok]}
+
+    def row(case: str, st: dict) -> str:
         cmd = "`otm filter " + " ".join(CASES[case] + a.overrides) + "`"
-        rows.append(f"| {case} | {cmd} | {cell(st['ed_ot_ratio'])} | {cell(st['ed_sir_ratio'])} | "
-                    f"{cell(st['mode_gap'], 3)} | {cell(st['ed_final_over_best'])} | {st['train_wall_time_s'][0]:.0f} |")
+        return (f"| {case} | {cmd} | {cell(st['ed_ot_ratio'])} | {cell(st['ed_sir_ratio'])} | "
+                f"{cell(st['mode_gap'], 3)} | {cell(st['ed_final_over_best'])} | {st['train_wall_time_s'][0]:.0f} |")
+
+    rows, table = tabulate(a.cases, results, keys, len(header), row)
     print(write_table(root, "filter_accuracy", header, rows, seeds, {"table": table, "runs": results}))
 
 

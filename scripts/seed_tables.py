@@ -24,6 +24,21 @@ def summarise(runs: list[dict], keys: list[str]) -> dict[str, tuple[float, float
     return out
 
 
+def tabulate(cases: list[str], results: list[dict], keys: list[str], n_cols: int,
+             row: Callable[[str, dict], str]) -> tuple[list[str], dict]:
+    """One markdown row per case from its successful runs (``row(case, stats)``), and the stats per case."""
+    rows, table = [], {}
+    for case in cases:
+        ok = [r for r in results if r["case"] == case and "error" not in r]
+        if not ok:
+            rows.append(f"| {case} | failed |" + " |" * (n_cols - 2))
+            continue
+        stats = summarise(ok, keys)
+        table[case] = {"median_min_max": stats, "seeds": [r["seed"] for r in ok]}
+        rows.append(row(case, stats))
+    return rows, table
+
+
 def cell(stats: tuple[float, float, float] | None, digits: int = 2) -> str:
     """'median (min–max)' or '–'."""
     if stats is None:
