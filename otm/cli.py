@@ -69,9 +69,13 @@ def _resume_overrides(args: list[str]) -> list[str]:
 _RUN_FILES = ("checkpoint.pt", "metrics.json")
 
 
-def _previous_run(run_dir: Path) -> str | None:
-    """The first run file already in run_dir, or None."""
-    return next((f for f in _RUN_FILES if (run_dir / f).exists()), None)
+def _taken(run_dir: Path, command: str) -> str | None:
+    """Why run_dir cannot take a new run (it holds one already), or None."""
+    found = next((f for f in _RUN_FILES if (run_dir / f).exists()), None)
+    if found is None:
+        return None
+    return (f"{run_dir} already holds a run ({found}); continue it with `otm {command} resume={run_dir}` "
+            f"or choose another hydra.run.dir")
 
 
 def _write_failure(out_dir: Path, command: str, error: Exception) -> None:
@@ -100,12 +104,11 @@ def _task(command: str):
         from otm.transport.trainer import NumericalFault, TrainingInterrupted
 
         out_dir = Path(HydraConfig.get().runtime.output_dir)
-        if not cfg.get("resume"):
-            taken = _previous_run(out_dir)
-            if taken:
-                _say(logging.ERROR, f"error: {out_dir} already holds a run ({taken}); continue it with "
-                                    f"`otm {command} resume={out_dir}` or choose another hydra.run.dir")
-                sys.exit(EXIT_USAGE)
+        # a timestamped folder taken within the same second (explicit folders are refused in main)
+        taken = None if cfg.get("resume") else _taken(out_dir, command)
+        if taken:
+            _say(logging.ERROR, f"error: {taken}")
+            sys.exit(EXIT_USAGE)
         try:
             if command == "train":
                 from otm.transport.run import run_training
@@ -145,10 +148,9 @@ def main(argv: list[str] | None = None) -> None:
     resuming = any(a.startswith("resume=") for a in args)
     args = _resume_overrides(args)
     explicit = None if resuming else _explicit_run_dir(args)
-    if explicit is not None and _previous_run(explicit):
-        # refuse before Hydra writes its .hydra/ files over the earlier run's
-        _fail(f"hydra.run.dir={explicit} already holds a run ({_previous_run(explicit)}); continue it with "
-              f"`otm {command} resume={explicit}` or choose another folder")
+    taken = _taken(explicit, command) if explicit is not None else None
+    if taken:
+        _fail(taken)  # before Hydra writes its .hydra/ files over the earlier run's
     import hydra
 
     sys.argv = [f"otm-{command}", *args]

@@ -51,21 +51,19 @@ def _read_array(path: Path) -> np.ndarray:
     suffix = path.suffix.lower()
     if suffix == ".csv":
         return _read_csv(path)
+    if suffix not in (".npy", ".npz"):
+        raise SampleFileError(f"{path}: unsupported file type {suffix!r} (use .npy, .npz or .csv)")
     try:
         if suffix == ".npy":
             arr = np.load(path, allow_pickle=False)
-        elif suffix == ".npz":
+        else:
             with np.load(path, allow_pickle=False) as z:
                 keys = list(z.files)
-                if len(keys) != 1 and "samples" not in keys:
-                    raise SampleFileError(f"{path}: holds arrays {keys}; keep one, or name it 'samples'")
-                arr = z["samples" if "samples" in keys else keys[0]]
-        else:
-            raise SampleFileError(f"{path}: unsupported file type {suffix!r} (use .npy, .npz or .csv)")
+                arr = z["samples" if "samples" in keys else keys[0]] if len(keys) == 1 or "samples" in keys else None
     except (ValueError, OSError) as e:
-        if isinstance(e, SampleFileError):
-            raise
         raise SampleFileError(f"{path}: cannot be read as {suffix} ({e})") from e
+    if arr is None:
+        raise SampleFileError(f"{path}: holds arrays {keys}; keep one, or name it 'samples'")
     if not np.issubdtype(arr.dtype, np.number) or np.issubdtype(arr.dtype, np.complexfloating):
         raise SampleFileError(f"{path}: holds {arr.dtype} values, expected real numbers")
     return arr.astype(np.float64)
