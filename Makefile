@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
 .DEFAULT_GOAL := help
-.PHONY: help install train filter test accuracy filter-accuracy reproduce reproduce-quick clean
+.PHONY: help install train filter test bench accuracy filter-accuracy reproduce reproduce-quick clean
 
 help:  ## list the targets
 	@grep -E '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*## "}; {printf "  make %-16s %s\n", $$1, $$2}'
@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q "$(TORCH)"
-	$(BIN)/python -m pip install -q -e ".[dev]"
+	$(BIN)/python -m pip install -q -e ".[dev,sweep]"
 	touch $(STAMP)
 
 install: $(STAMP)  ## create .venv and install otm (CPU torch pinned; override: make install TORCH=torch)
@@ -28,6 +28,9 @@ filter: $(STAMP)  ## the default filter: heading on the circle from one range re
 
 test: $(STAMP)  ## run the test suite
 	$(BIN)/python -m pytest
+
+bench: $(STAMP)  ## training-loop speed against a plain eager loop, end-to-end times, scaling (~10 min)
+	$(BIN)/python benchmarks/bench.py $(ARGS)
 
 accuracy: $(STAMP)  ## the README's accuracy table: 4 paper transport cases x 3 seeds
 	$(BIN)/python scripts/accuracy.py $(ARGS)

@@ -9,7 +9,7 @@ defaults:
 
 seed: 0
 title: null            # figure title (the paper experiments name their figure); null: a default
-device: cpu            # auto | cpu | cuda
+device: cpu            # cpu | cuda (fails at start-up without a GPU) | auto (cuda when available, else cpu)
 threads: 1             # torch CPU threads; 1 is fastest for width-32 networks (0: torch default)
 resume: null           # a run folder to continue: otm filter resume=outputs/2026-12-14/10-00-00
 checkpoint_every: 500  # outer iterations between checkpoints in static mode (0: only at the end)
@@ -36,6 +36,12 @@ hydra:
   sweep:
     dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
     subdir: ${hydra.job.num}
+  callbacks:
+    # at the end of a multirun (-m): summary.csv, summary.md, summary.png in the sweep folder (otm/sweep.py)
+    summary:
+      _target_: otm.sweep.SweepSummary
+      key_metric: key_metric            # what the filter task returns (the optuna sweeper minimises it)
+      columns: [ed_sir_ratio, "setups.*.ot_over_sir", train_wall_time_s, wall_time_s]
   help:
     footer: |
       Examples:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
@@ -12,6 +13,8 @@ from omegaconf import DictConfig, OmegaConf
 from otm.manifolds import REGISTRY as MANIFOLDS
 from otm.networks import ACTIVATIONS
 from otm.transport.trainer import OptimizerSettings
+
+log = logging.getLogger(__name__)
 
 
 class ConfigError(ValueError):
@@ -129,13 +132,17 @@ def parse_manifold(cfg: Mapping) -> tuple[str, dict]:
 
 
 def parse_device(value: Any) -> str:
+    """``device``: cpu, cuda (refused where torch sees no GPU) or auto (cuda when available, else cpu)."""
     require(value in ("auto", "cpu", "cuda"), "device", value, "allowed: auto, cpu, cuda")
     import torch
 
     if value == "auto":
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    if value == "cuda":
-        require(torch.cuda.is_available(), "device", value, "no CUDA device is available here; use device=cpu or auto")
+        picked = "cuda" if torch.cuda.is_available() else "cpu"
+        log.info("device=auto: using %s (torch.cuda.is_available() is %s)", picked, picked == "cuda")
+        return picked
+    if value == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("device=cuda: torch.cuda.is_available() is False on this machine "
+                          f"(torch {torch.__version__}); use device=cpu or device=auto")
     return value
 
 

@@ -120,9 +120,10 @@ def test_dynamic_sigterm_then_resume_equals_uninterrupted_run(workdir):
     returncode, err = run_until_checkpoint_then_sigterm(["filter", *args], cut, workdir)
     assert returncode == 128 + signal.SIGTERM, err[-2000:]
     assert "Traceback" not in err and "resume" in err
-    assert not (cut / "metrics.json").exists()
+    status = json.loads((cut / "metrics.json").read_text())
+    assert status["status"] == "interrupted"
     done = torch.load(cut / "checkpoint.pt", weights_only=True)["dynamic"]
-    assert 1 <= sum(len(v) for v in done.values()) < 6
+    assert sum(len(v) for v in done.values()) == 3  # the first setup's 3 simulations; the second restarts
 
     run_otm(["filter", f"resume={cut}"], workdir)
     a, b = (json.loads((d / "metrics.json").read_text())["setups"] for d in (full, cut))

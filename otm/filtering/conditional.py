@@ -41,12 +41,18 @@ class ConditionalMap:
 
     @torch.no_grad()
     def apply(self, x: torch.Tensor, y_obs: torch.Tensor) -> torch.Tensor:
-        """Posterior particles exp_x(-U(x, y_obs)) from prior particles x; y_obs (m,) is broadcast to (n, m)."""
-        n = x.shape[0]
-        y = torch.as_tensor(y_obs, dtype=x.dtype if x.is_floating_point() else None)
-        y = y.reshape(-1, y.shape[-1] if y.dim() else 1)
-        if y.shape[0] == 1:
-            y = y.expand(n, y.shape[1])
+        """Posterior particles exp_x(-U(x, y_obs)) from prior particles x.
+
+        x (n, *point) with y_obs (m,) or (n, m); or, for stacked networks, x (runs, n, *point)
+        with y_obs (runs, m) (each run's observation) or (runs, n, m).
+        """
+        lead = x.shape[:x.dim() - self.manifold.origin().dim()]
+        y = torch.as_tensor(y_obs, dtype=x.dtype if x.is_floating_point() else None, device=x.device)
+        m = y.shape[-1] if y.dim() else 1
+        if len(lead) == 1:
+            y = y.reshape(-1, m).expand(lead[0], m)
+        else:
+            y = y.reshape(lead[0], -1, m).expand(*lead, m)
         return self.manifold.wrap(self.manifold.exp(x, -self.field(x, y)))
 
     __call__ = apply

@@ -55,7 +55,7 @@ _SENSOR_KEYS = {"circle_range": {"ell"}, "pose_range": {"x_low", "x_high"}, "rot
                 "linear_gaussian": {"m0", "P0", "H"}}
 _MODE_KEYS = {"static": {"n_train", "exact", "plot_components"},
               "dynamic": {"process_std", "u_true", "u_filter", "steps", "simulations",
-                          "iterations_first", "warm_start"}}
+                          "iterations_first", "warm_start", "lr_warm", "obs_per_particle"}}
 _EXACT_KEYS = {"circle_range": ("n_grid",), "pose_range": ("nx", "ntheta"), "rotation": ("n",),
                "linear_gaussian": ("n",)}
 
@@ -104,6 +104,8 @@ class Settings:
     simulations: int = 0
     iterations_first: int = 0
     warm_start: bool = True
+    lr_warm: float = 0.0
+    obs_per_particle: int = 1
 
 
 class FilterExperiment:
@@ -220,17 +222,19 @@ class FilterExperiment:
         ws = mc.get("warm_start")
         require(isinstance(ws, bool), "model.warm_start", ws, "must be true or false")
         s.warm_start = ws
+        s.lr_warm = _float(mc, "lr_warm", "model.", positive=True)
+        s.obs_per_particle = _int(mc, "obs_per_particle", "model.", 1)
         return s
 
     # ---- building -----------------------------------------------------------------------
 
-    def networks(self, seed: int):
-        """Fresh seeded conditional networks (phi, U) on the device."""
+    def networks(self, seed: int, runs: int = 1):
+        """Fresh seeded conditional networks (phi, U) on the device, ``runs`` of them stacked."""
         torch.manual_seed(seed)
         kw = self.net.body_kwargs()
         cond = self.model.obs_dim
-        phi = Potential(self.manifold, cond_dim=cond, **kw).to(self.device)
-        field = VectorField(self.manifold, cond_dim=cond, **kw).to(self.device)
+        phi = Potential(self.manifold, cond_dim=cond, runs=runs, **kw).to(self.device)
+        field = VectorField(self.manifold, cond_dim=cond, runs=runs, **kw).to(self.device)
         return phi, field
 
     def meta(self) -> dict:
@@ -505,19 +509,29 @@ def _f_origin(theta: torch.Tensor) -> torch.Tensor:
 
 def _train_step(exp: FilterExperiment, phi, field, x: torch.Tensor, iterations: int, seed: int,
                 fresh: bool = False):
-    """Train the conditional map on particles x and simulated observations; returns the trainer.
+    """Train the conditional maps of all simulations on their particles x (K, n) and simulated observations.
 
-    Fresh networks take their observation scaling from these observations; warm-started ones keep theirs.
+    Returns the trainer. Fresh networks take their observation scaling from these observations;
+    warm-started ones keep theirs.
     """
     g = torch.Generator().manual_seed(seed)
+    # each particle with obs_per_particle independent observations: with one, phi can fit the
+    # particular noise draws of the 1000 pairs and the map over-contracts the particles
+    x = x.repeat(1, exp.s.obs_per_particle)
     y = exp.model.observe(x, g)
     if fresh:
         for net in (phi, field):
             net.standardise_condition(y.to(exp.device))
-    perm = torch.randperm(x.shape[0], generator=g)
-    data = exp.to_device(TrainData(p=x, q=x, p_cond=y, q_cond=y[perm]))
-    trainer = Trainer(exp.manifold, phi, field, replace(exp.opt, iterations=iterations), seed=seed,
-                      device=exp.device)
+    perm = torch.argsort(torch.rand(x.shape[:2], generator=g), dim=1)  # one permutation per simulation
+    q_cond = torch.gather(y, 1, perm.unsqueeze(-1).expand_as(y))
+    data = exp.to_device(TrainData(p=x, q=x, p_cond=y, q_cond=q_cond))
+    opt = replace(exp.opt, iterations=iterations)
+    if not fresh:
+        # a fresh Adam's first steps move every weight by ~lr whatever its gradient; at the first
+        # step's lr that shakes a fitted map more than one step's new observation moves it
+        lr = exp.s.lr_warm
+        opt = replace(opt, lr=lr, lr_final=min(opt.lr_final, lr))
+    trainer = Trainer(exp.manifold, phi, field, opt, seed=seed, device=exp.device)
     trainer.fit(data, progress=False)
     return trainer
 
@@ -534,51 +548,73 @@ def _quiet(name: str):
         logger.setLevel(old)
 
 
-def simulate(exp: FilterExperiment, u_filter: float, sim: int, stop: _StopFlag | None = None,
-             desc: str = "") -> dict:
-    """One simulation: truth, observations, and the three filters' particles (steps + 1, n) and errors (steps,).
+def simulate(exp: FilterExperiment, u_filter: float, sims: list[int], stop: _StopFlag | None = None,
+             desc: str = "") -> list[dict]:
+    """Simulations ``sims`` side by side: truth, observations, the filters' particles (steps + 1, n), errors (steps,).
 
     Every filter starts from the same prior particles and sees the same observations; the truth
-    moves with ``model.u_true``, the filters propagate with ``u_filter``. The OT filter trains the
-    conditional map at every step on its own particles paired with simulated observations,
-    warm-started from the previous step's networks (``model.warm_start``), and applies it at the
-    real observation.
+    moves with ``model.u_true``, the filters propagate with ``u_filter``. Truths, particles, EnKF
+    and SIR draw from per-simulation generators, so they do not depend on which simulations run
+    together. The OT filter trains the conditional maps of all the simulations at every step as
+    one stacked network (each simulation its own weights, on its own particles paired with
+    simulated observations), warm-started from the previous step (``model.warm_start``), and
+    applies each at its simulation's real observation.
     """
     s, model = exp.s, exp.model
-    gt = _generator(exp.seed, "truth", sim)
-    theta0 = float(model.sample_prior(1, gt)[0])
-    truth, obs = CircleDynamics(s.u_true, s.process_std).simulate(theta0, s.steps, model, gt)
+    k_sims = len(sims)
+    truth, obs, theta0 = [], [], []
+    for sim in sims:
+        gt = _generator(exp.seed, "truth", sim)
+        th0 = float(model.sample_prior(1, gt)[0])
+        tr, ob = CircleDynamics(s.u_true, s.process_std).simulate(th0, s.steps, model, gt)
+        truth.append(tr)
+        obs.append(ob)
+        theta0.append(th0)
+    truth, obs = torch.stack(truth), torch.stack(obs)  # (K, steps), (K, steps, m)
     filt = CircleDynamics(u_filter, s.process_std)
-    x0 = model.sample_prior(s.n, _generator(exp.seed, "particles", sim))
+    x0 = torch.stack([model.sample_prior(s.n, _generator(exp.seed, "particles", sim)) for sim in sims])
     x = {k: x0.clone() for k in FILTERS}
-    gens = {k: _generator(exp.seed, k, sim) for k in FILTERS}
+    gens = {k: [_generator(exp.seed, k, sim) for sim in sims] for k in FILTERS}
     traj = {k: [x0.clone()] for k in FILTERS}
-    sq_err = {k: torch.zeros(s.steps, dtype=torch.float64) for k in FILTERS}
+    sq_err = {k: torch.zeros(k_sims, s.steps, dtype=torch.float64) for k in FILTERS}
     f_true = _f_origin(truth)
     phi = field = None
+    tag = tuple(sims)
+    seconds = dict.fromkeys(FILTERS, 0.0)  # analysis-step time of each filter, all simulations
     with _quiet("otm.transport.trainer"):
-        for t in tqdm(range(s.steps), desc=desc or f"sim {sim}", unit="step", dynamic_ncols=True, leave=False):
+        for t in tqdm(range(s.steps), desc=desc or "filter", unit="step", dynamic_ncols=True, leave=False):
             for k in FILTERS:
-                x[k] = filt.propagate(x[k], gens[k])
+                x[k] = torch.stack([filt.propagate(x[k][i], gens[k][i]) for i in range(k_sims)])
+            t0 = time.perf_counter()
             fresh = phi is None or not s.warm_start
             if fresh:
-                phi, field = exp.networks(_sub_seed(exp.seed, "networks", sim, t))
+                phi, field = exp.networks(_sub_seed(exp.seed, "networks", *tag, t), runs=k_sims)
             iters = s.iterations_first if fresh else s.iterations
-            trainer = _train_step(exp, phi, field, x["ot"], iters, _sub_seed(exp.seed, "train", sim, t), fresh)
+            trainer = _train_step(exp, phi, field, x["ot"], iters, _sub_seed(exp.seed, "train", *tag, t), fresh)
             x["ot"] = ConditionalMap.from_trainer(trainer).apply(x["ot"].to(exp.device),
-                                                                 obs[t].to(exp.device)).cpu()
-            x["enkf"] = enkf_update_manifold(model, x["enkf"], obs[t], gens["enkf"])
-            x["sir"] = sir_update(model, x["sir"], obs[t], gens["sir"])
+                                                                 obs[:, t].to(exp.device)).cpu()
+            t1 = time.perf_counter()
+            x["enkf"] = torch.stack([enkf_update_manifold(model, x["enkf"][i], obs[i, t], gens["enkf"][i])
+                                     for i in range(k_sims)])
+            t2 = time.perf_counter()
+            x["sir"] = torch.stack([sir_update(model, x["sir"][i], obs[i, t], gens["sir"][i])
+                                    for i in range(k_sims)])
+            t3 = time.perf_counter()
+            for k, dt in zip(FILTERS, (t1 - t0, t2 - t1, t3 - t2)):
+                seconds[k] += dt
             for k in FILTERS:
                 traj[k].append(x[k].clone())
-                sq_err[k][t] = (_f_origin(x[k]).mean() - f_true[t]) ** 2
-            log.debug("sim %d step %d: theta %.3f, y %.3f, squared errors %s", sim, t, float(truth[t]),
-                      float(obs[t, 0]), {k: round(float(sq_err[k][t]), 5) for k in FILTERS})
+                sq_err[k][:, t] = (_f_origin(x[k]).mean(-1) - f_true[:, t]) ** 2
+            log.debug("step %d: squared errors averaged over simulations %s", t,
+                      {k: round(float(sq_err[k][:, t].mean()), 5) for k in FILTERS})
             if stop is not None and stop.signum is not None:
                 raise TrainingInterrupted(t, stop.signum)
-    return {"truth": torch.cat([torch.tensor([theta0]), truth]), "obs": obs[:, 0],
-            **{f"traj_{k}": torch.stack(traj[k]) for k in FILTERS},
-            **{f"sq_err_{k}": sq_err[k] for k in FILTERS}}
+    traj = {k: torch.stack(v, dim=1) for k, v in traj.items()}  # (K, steps + 1, n)
+    log.info("analysis steps, %d simulations x %d steps: %s", k_sims, s.steps,
+             ", ".join(f"{k} {v:.1f} s" for k, v in seconds.items()))
+    return seconds, [{"truth": torch.cat([torch.tensor([theta0[i]]), truth[i]]), "obs": obs[i, :, 0],
+             **{f"traj_{k}": traj[k][i] for k in FILTERS},
+             **{f"sq_err_{k}": sq_err[k][i] for k in FILTERS}} for i in range(k_sims)]
 
 
 def run_dynamic(exp: FilterExperiment, out_dir: Path) -> dict:
@@ -602,36 +638,42 @@ def run_dynamic(exp: FilterExperiment, out_dir: Path) -> dict:
         save_checkpoint(ckpt, {"meta": meta, "u_filter": dict(s.u_filter), "dynamic": done})
 
     t0 = time.perf_counter()
-    total = len(s.u_filter) * s.simulations
+    wall: dict = {}
+    filter_time: dict = {}
     with _catch_signals() as stop:
-        for name, u in s.u_filter.items():
-            for sim in range(s.simulations):
-                if str(sim) in done[name]:
-                    continue
-                k = sum(len(v) for v in done.values()) + 1
-                log.info("setup %s (u_filter=%g, u_true=%g): simulation %d/%d", name, u, s.u_true, sim + 1,
-                         s.simulations)
-                try:
-                    res = simulate(exp, u, sim, stop, desc=f"{name} {sim + 1}/{s.simulations} [{k}/{total}]")
-                except TrainingInterrupted:
-                    save()
-                    raise
+        for j, (name, u) in enumerate(s.u_filter.items()):
+            todo = [sim for sim in range(s.simulations) if str(sim) not in done[name]]
+            if not todo:
+                continue
+            log.info("setup %s (u_filter=%g, u_true=%g): %d simulations side by side [%d/%d]", name, u, s.u_true,
+                     len(todo), j + 1, len(s.u_filter))
+            t_setup = time.perf_counter()
+            try:
+                seconds, results = simulate(exp, u, todo, stop, desc=f"{name} [{j + 1}/{len(s.u_filter)}]")
+            except TrainingInterrupted:
+                save()  # the finished setups; this one starts again on resume
+                raise
+            wall[name] = time.perf_counter() - t_setup
+            filter_time[name] = seconds
+            for sim, res in zip(todo, results):
                 # sim 0 keeps its trajectories for the figure; the others only their errors
-                done[name][str(sim)] = res if sim == 0 else {k2: v for k2, v in res.items() if k2.startswith("sq_err")}
-                save()
-    wall = time.perf_counter() - t0
+                done[name][str(sim)] = res if sim == 0 else {k: v for k, v in res.items() if k.startswith("sq_err")}
+            save()
+    wall_total = time.perf_counter() - t0
 
     numbers: dict = {"model": s.name, "manifold": exp.manifold.name, "steps": s.steps, "n": s.n,
                      "simulations": s.simulations, "u_true": s.u_true, "process_std": s.process_std,
                      "noise_std": exp.model.noise_std, "ell": exp.model.ell, "seed": exp.seed,
-                     "iterations_first": s.iterations_first, "iterations": s.iterations,
-                     "warm_start": s.warm_start, "wall_time_s": wall, "setups": {}}
+                     "iterations_first": s.iterations_first, "iterations": s.iterations, "lr_warm": s.lr_warm,
+                     "warm_start": s.warm_start, "wall_time_s": wall_total, "setups": {}}
     arrays: dict = {"time": np.arange(s.steps + 1)}
     for name, u in s.u_filter.items():
         sims = [done[name][str(i)] for i in range(s.simulations)]
         mse = {k: torch.stack([r[f"sq_err_{k}"] for r in sims]).mean(0) for k in FILTERS}
+        per_sim = {k: [float(r[f"sq_err_{k}"].mean()) for r in sims] for k in FILTERS}
         numbers["setups"][name] = {"u_filter": u, "mse": {k: v.tolist() for k, v in mse.items()},
-                                   "mse_time_avg": {k: float(v.mean()) for k, v in mse.items()}}
+                                   "mse_time_avg": {k: float(v.mean()) for k, v in mse.items()},
+                                   "mse_time_avg_per_simulation": per_sim}
         avg = numbers["setups"][name]["mse_time_avg"]
         numbers["setups"][name]["ot_over_sir"] = avg["ot"] / avg["sir"] if avg["sir"] > 0 else None
         first = sims[0]
@@ -641,6 +683,9 @@ def run_dynamic(exp: FilterExperiment, out_dir: Path) -> dict:
             arrays[f"{name}_{k}"] = _native(first[f"traj_{k}"])
             arrays[f"{name}_mse_{k}"] = _native(mse[k])
     numbers["key_metric"] = float(np.mean([v["mse_time_avg"]["ot"] for v in numbers["setups"].values()]))
+    if filter_time:  # this session's seconds: each setup's wall time, each filter's analysis steps
+        numbers["timing"] = {"setup_wall_s": wall, "filter_s_per_setup": filter_time}
+        numbers["filter_time_s"] = {k: sum(v[k] for v in filter_time.values()) for k in FILTERS}
     np.savez(out_dir / "trajectories.npz", **arrays)
     (out_dir / "metrics.json").write_text(json.dumps(numbers, indent=2) + "\n")
 

@@ -1,53 +1,86 @@
-"""Residual multilayer perceptron: the middle layers of the paper's networks."""
+"""Residual multilayer perceptron: the middle layers of the paper's networks, for K runs at once.
+
+The networks are tiny (width 32), so a training step costs far less arithmetic than it costs
+kernel launches: the loop is bound by per-op overhead. K independent networks (the seeds of a
+sweep, the simulations of a filter) are therefore stacked along a leading axis and evaluated
+by batched matmuls (one baddbmm per layer, bias and input gain folded in), so K runs cost
+about the launches of one.
+"""
 
 from __future__ import annotations
 
+import math
+
+import torch
+import torch.nn.functional as F
 from torch import nn
 
-ACTIVATIONS: dict[str, type[nn.Module]] = {
-    "relu": nn.ReLU,
-    "tanh": nn.Tanh,
-    "softplus": nn.Softplus,
-    "silu": nn.SiLU,
-    "celu": nn.CELU,
-    "gelu": nn.GELU,
-    "elu": nn.ELU,
+ACTIVATIONS = {
+    "relu": F.relu,
+    "tanh": torch.tanh,
+    "softplus": F.softplus,
+    "silu": F.silu,
+    "celu": F.celu,
+    "gelu": F.gelu,
+    "elu": F.elu,
 }
 
 
-class ResidualBlock(nn.Module):
-    """x + W2 act(W1 x), a fully connected residual block."""
-
-    def __init__(self, width: int, activation: str):
-        super().__init__()
-        self.lin1 = nn.Linear(width, width)
-        self.lin2 = nn.Linear(width, width)
-        self.act = ACTIVATIONS[activation]()
-
-    def forward(self, x):
-        return x + self.lin2(self.act(self.lin1(x)))
-
-
 class ResidualMLP(nn.Module):
-    """in -> width -> residual blocks -> out."""
+    """``runs`` independent MLPs in -> width -> residual blocks (x + W2 act(W1 x)) -> out.
+
+    Input (runs, B, in) gives (runs, B, out); with runs == 1 an input (B, in) gives (B, out).
+    Layer l has weight (runs, fan_in, fan_out) and bias (runs, 1, fan_out), initialised as
+    :class:`torch.nn.Linear` is (uniform in +-1/sqrt(fan_in)).
+    """
 
     def __init__(self, in_dim: int, out_dim: int, width: int = 32, blocks: int = 2,
-                 activation: str = "celu", zero_init: bool = False, input_gain: float = 1.0):
+                 activation: str = "celu", zero_init: bool = False, input_gain: float = 1.0,
+                 runs: int = 1):
         super().__init__()
         if activation not in ACTIVATIONS:
             raise ValueError(f"network.activation={activation!r}: unknown, allowed: {', '.join(ACTIVATIONS)}")
-        self.inp = nn.Linear(in_dim, width)
+        self.runs, self.blocks = int(runs), int(blocks)
+        self.act = ACTIVATIONS[activation]
         # a gain on the input scales the first layer's initial weights and, under Adam, how far
         # they can move per step: sharp features of phi (steep maps) need large first-layer weights
         self.input_gain = float(input_gain)
-        self.act = ACTIVATIONS[activation]()
-        self.blocks = nn.Sequential(*[ResidualBlock(width, activation) for _ in range(blocks)])
-        self.out = nn.Linear(width, out_dim)
-        if zero_init:
-            # start from phi = 0, U = 0 (the identity map) instead of a random field the
-            # max-min game must first unlearn
-            nn.init.zeros_(self.out.weight)
-            nn.init.zeros_(self.out.bias)
+        dims = [(in_dim, width)] + [(width, width)] * (2 * self.blocks) + [(width, out_dim)]
+        self.weights = nn.ParameterList([nn.Parameter(torch.empty(self.runs, i, o)) for i, o in dims])
+        self.biases = nn.ParameterList([nn.Parameter(torch.empty(self.runs, 1, o)) for _, o in dims])
+        with torch.no_grad():
+            for w, b in self.layers():
+                bound = 1.0 / math.sqrt(w.shape[1])
+                w.uniform_(-bound, bound)
+                b.uniform_(-bound, bound)
+            if zero_init:
+                # start from phi = 0, U = 0 (the identity map) instead of a random field the
+                # max-min game must first unlearn
+                self.weights[-1].zero_()
+                self.biases[-1].zero_()
 
-    def forward(self, x):
-        return self.out(self.act(self.blocks(self.act(self.inp(self.input_gain * x)))))
+    def layers(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """(weight (runs, fan_in, fan_out), bias (runs, 1, fan_out)) of every layer, input to output."""
+        return list(zip(self.weights, self.biases))
+
+    @torch.no_grad()
+    def load_linear(self, linears: list[nn.Linear], run: int = 0) -> None:
+        """Copy the weights of nn.Linear layers (in order: input, block layers, output) into one run."""
+        for (w, b), lin in zip(self.layers(), linears, strict=True):
+            w[run].copy_(lin.weight.T)
+            b[run, 0].copy_(lin.bias)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        single = x.dim() == 2
+        if single:
+            if self.runs != 1:
+                raise ValueError(f"input of shape {tuple(x.shape)} for {self.runs} stacked runs: "
+                                 f"expected (runs, batch, features)")
+            x = x.unsqueeze(0)
+        (w, b), *hidden, (w_out, b_out) = self.layers()
+        h = self.act(torch.baddbmm(b, x, w, alpha=self.input_gain))
+        for i in range(self.blocks):
+            (w1, b1), (w2, b2) = hidden[2 * i], hidden[2 * i + 1]
+            h = h + torch.baddbmm(b2, self.act(torch.baddbmm(b1, h, w1)), w2)
+        out = torch.baddbmm(b_out, self.act(h), w_out)
+        return out.squeeze(0) if single else out

@@ -20,12 +20,15 @@ def pullback(manifold: Manifold, field, q: torch.Tensor, q_cond=None) -> torch.T
 
 
 def inner_objective(manifold: Manifold, phi, field, q, q_cond=None) -> torch.Tensor:
-    """E_Q[c(exp(-U), z') - phi(exp(-U))]: the part U minimises (= E_Q[phi^c])."""
+    """E_Q[c(exp(-U), z') - phi(exp(-U))]: the part U minimises (= E_Q[phi^c]).
+
+    The mean runs over the batch axis (the last of the leading dims): one value per stacked run.
+    """
     moved = pullback(manifold, field, q, q_cond)
     cost = 0.5 * manifold.sq_dist(moved, q)
-    return (cost - phi(moved, q_cond)).mean()
+    return (cost - phi(moved, q_cond)).mean(-1)
 
 
 def dual_objective(manifold: Manifold, phi, field, p, q, p_cond=None, q_cond=None) -> torch.Tensor:
-    """The full max-min objective J(phi, U) on one batch."""
-    return phi(p, p_cond).mean() + inner_objective(manifold, phi, field, q, q_cond)
+    """The full max-min objective J(phi, U) on one batch (one value per stacked run)."""
+    return phi(p, p_cond).mean(-1) + inner_objective(manifold, phi, field, q, q_cond)

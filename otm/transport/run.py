@@ -11,7 +11,7 @@ import numpy as np
 import torch
 
 from otm import metrics
-from otm.config import (ConfigError, parse_eval, parse_network, parse_run, parse_title,
+from otm.config import (ConfigError, NetworkSettings, parse_eval, parse_network, parse_run, parse_title,
                         parse_optimizer, require, to_container, _int)
 from otm.distributions import DistributionConfigError, build_distribution
 from otm.manifolds import build_manifold
@@ -19,11 +19,30 @@ from otm.networks import Potential, VectorField
 from otm.transport.checkpoint import CheckpointError, load_checkpoint
 from otm.transport.evaluate import evaluate_transport
 from otm.transport.maps import TransportMap
-from otm.transport.trainer import Trainer, TrainData
+from otm.transport.trainer import OptimizerSettings, Trainer, TrainData
 
 log = logging.getLogger(__name__)
 
 CHECKPOINT = "checkpoint.pt"
+
+
+def build_trainer(manifold, net: NetworkSettings, opt: OptimizerSettings, seed: int, device,
+                  cond: torch.Tensor | None = None) -> Trainer:
+    """Seeded phi and U (``torch.manual_seed(seed)``) on ``device`` and their :class:`Trainer`.
+
+    ``cond`` (n, m): training observations of a conditional map; the networks then read y in R^m,
+    standardised by these observations' mean and std (set before the trainer copies them for averaging).
+    Shared by `otm train` and :mod:`otm.api`.
+    """
+    torch.manual_seed(seed)
+    kw = net.body_kwargs()
+    cond_dim = 0 if cond is None else int(cond.shape[-1])
+    phi = Potential(manifold, cond_dim=cond_dim, **kw).to(device)
+    field = VectorField(manifold, cond_dim=cond_dim, **kw).to(device)
+    if cond is not None:
+        for module in (phi, field):
+            module.standardise_condition(cond.to(device))
+    return Trainer(manifold, phi, field, opt, seed=seed, device=device)
 
 
 class TransportExperiment:
@@ -57,11 +76,7 @@ class TransportExperiment:
         """Seeded networks, trainer and training data."""
         if self.threads:
             torch.set_num_threads(self.threads)
-        torch.manual_seed(self.seed)
-        kw = self.net.body_kwargs()
-        phi = Potential(self.manifold, **kw).to(self.device)
-        field = VectorField(self.manifold, **kw).to(self.device)
-        trainer = Trainer(self.manifold, phi, field, self.opt, seed=self.seed, device=self.device)
+        trainer = build_trainer(self.manifold, self.net, self.opt, self.seed, self.device)
         trainer.meta = {"manifold": self.manifold.name, "network": dict(self.cfg["network"]),
                         "embed_dim": self.manifold.embed_dim, "tangent_dim": self.manifold.tangent_dim}
         g = torch.Generator().manual_seed(self.seed)

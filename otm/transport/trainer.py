@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Callable
 
 import torch
+from torch.optim.adam import adam
 from tqdm.auto import tqdm
 
 from otm.manifolds import Manifold
@@ -88,14 +89,68 @@ class _Average:
         torch._foreach_lerp_(list(self.module.parameters()), list(module.parameters()), weight)
 
 
+class Adam:
+    """Adam over a fixed list of parameters, stepped with the learning rate passed in.
+
+    The update of ``torch.optim.Adam(fused=True)``, through torch's functional ``adam`` (one
+    fused kernel for all the tensors), without ``Optimizer.step``'s per-call bookkeeping: for
+    these tiny networks that bookkeeping cost more than the update (measured: ~160 of ~180 us).
+    """
+
+    def __init__(self, params, betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8):
+        self.params = list(params)
+        self.beta1, self.beta2 = (float(b) for b in betas)
+        self.eps = float(eps)
+        self.exp_avg = [torch.zeros_like(p) for p in self.params]
+        self.exp_avg_sq = [torch.zeros_like(p) for p in self.params]
+        self.steps = [torch.zeros((), device=p.device) for p in self.params]
+
+    def zero_grad(self) -> None:
+        for p in self.params:
+            p.grad = None
+
+    @torch.no_grad()
+    def step(self, lr: float) -> None:
+        adam(self.params, [p.grad for p in self.params], self.exp_avg, self.exp_avg_sq, [],
+            self.steps, fused=True, amsgrad=False, beta1=self.beta1, beta2=self.beta2,
+            lr=float(lr), weight_decay=0.0, eps=self.eps, maximize=False)
+
+    def state_dict(self) -> dict:
+        return {"exp_avg": self.exp_avg, "exp_avg_sq": self.exp_avg_sq, "steps": self.steps}
+
+    @torch.no_grad()
+    def load_state_dict(self, state: dict) -> None:
+        for key in ("exp_avg", "exp_avg_sq", "steps"):
+            for mine, saved in zip(getattr(self, key), state[key], strict=True):
+                mine.copy_(saved)
+
+
 @dataclass
 class TrainData:
-    """Training samples of the two sides: P (phi's side) and Q (U's side), with optional observations."""
+    """Training samples of the two sides: P (phi's side) and Q (U's side), with optional observations.
+
+    Points (N, *point_shape) and observations (N, m) for one run, or with a leading runs axis,
+    (runs, N, ...), for stacked networks (each run trains on its own samples).
+    """
 
     p: torch.Tensor
     q: torch.Tensor
     p_cond: torch.Tensor | None = None
     q_cond: torch.Tensor | None = None
+
+    def stacked(self, point_ndim: int, runs: int) -> "TrainData":
+        """The same data with the runs axis made explicit (added when the data has none)."""
+        def lead(x, ndim):
+            if x is None:
+                return None
+            if x.dim() == ndim + 1:
+                x = x.unsqueeze(0)
+            if x.dim() != ndim + 2 or x.shape[0] != runs:
+                raise ValueError(f"training data of shape {tuple(x.shape)} for {runs} run(s): expected "
+                                 f"(N, ...) or ({runs}, N, ...) with {ndim} point dimension(s)")
+            return x
+        return TrainData(lead(self.p, point_ndim), lead(self.q, point_ndim), lead(self.p_cond, 1),
+                         lead(self.q_cond, 1))
 
 
 @dataclass
@@ -105,16 +160,22 @@ class History:
 
 
 class Trainer:
-    """Solves max_phi min_U J(phi, U) by alternating Adam steps (inner_steps U-steps per phi-step)."""
+    """Solves max_phi min_U J(phi, U) by alternating Adam steps (inner_steps U-steps per phi-step).
+
+    phi and U may stack ``runs`` independent networks (see :class:`~otm.networks.mlp.ResidualMLP`):
+    the loss is the sum of the runs' losses, so each run's gradient is its own, and Adam, being
+    elementwise, updates each run exactly as if it trained alone.
+    """
 
     def __init__(self, manifold: Manifold, phi: torch.nn.Module, field: torch.nn.Module,
                  settings: OptimizerSettings, seed: int = 0, device: str | torch.device = "cpu"):
         self.manifold, self.phi, self.field, self.s = manifold, phi, field, settings
         self.device = torch.device(device)
-        self.opt_phi = torch.optim.Adam(phi.parameters(), lr=settings.lr, betas=tuple(settings.betas))
-        self.opt_field = torch.optim.Adam(field.parameters(), lr=settings.lr, betas=tuple(settings.betas))
-        self.scheds = [torch.optim.lr_scheduler.LambdaLR(o, settings.lr_factor)
-                       for o in (self.opt_phi, self.opt_field)]
+        self.runs = int(getattr(phi, "runs", 1))
+        self._rows = torch.arange(self.runs, device=self.device)[:, None]
+        self._point_ndim = manifold.origin().dim()
+        self.opt_phi = Adam(phi.parameters(), settings.betas)
+        self.opt_field = Adam(field.parameters(), settings.betas)
         averaging = settings.ema_decay > 0 or settings.average_from < 1.0
         self.ema = [_Average(phi, settings.ema_decay), _Average(field, settings.ema_decay)] if averaging else None
         self._average_start = (int(settings.average_from * settings.iterations)
@@ -127,6 +188,11 @@ class Trainer:
         self.best: dict | None = None
         #: extra entries written into every checkpoint (set by the caller: config, shapes)
         self.meta: dict = {}
+
+    @property
+    def lr(self) -> float:
+        """The learning rate of the current outer iteration (the schedule at ``self.iteration``)."""
+        return self.s.lr * self.s.lr_factor(self.iteration)
 
     # ---- evaluation networks --------------------------------------------------------
 
@@ -165,7 +231,6 @@ class Trainer:
             "field": self.field.state_dict(),
             "opt_phi": self.opt_phi.state_dict(),
             "opt_field": self.opt_field.state_dict(),
-            "scheds": [s.state_dict() for s in self.scheds],
             "ema": [e.module.state_dict() for e in self.ema] if self.ema else None,
             "ema_count": self.ema[0].count if self.ema else 0,
             "generator": self.generator.get_state(),
@@ -179,51 +244,63 @@ class Trainer:
         self.field.load_state_dict(state["field"])
         self.opt_phi.load_state_dict(state["opt_phi"])
         self.opt_field.load_state_dict(state["opt_field"])
-        for s, sd in zip(self.scheds, state["scheds"]):
-            s.load_state_dict(sd)
         if self.ema and state.get("ema"):
             for e, sd in zip(self.ema, state["ema"]):
                 e.module.load_state_dict(sd)
                 e.count = int(state.get("ema_count", 0))
-        self.generator.set_state(state["generator"].cpu() if self.device.type == "cpu" else state["generator"])
+        # generator states are CPU byte tensors whatever the device; one written on another device
+        # type (CUDA's Philox vs the CPU's Mersenne Twister) does not fit: sampling restarts from the seed
+        gen = state["generator"].cpu()
+        if gen.numel() == self.generator.get_state().numel():
+            self.generator.set_state(gen)
+        else:
+            log.warning("checkpoint written on another device type: batch sampling restarts from the seed on %s",
+                        self.device)
         self.history = History(list(state["history"]["iterations"]), list(state["history"]["objective"]))
         self.best = state.get("best")
 
     # ---- training -------------------------------------------------------------------
 
-    def _batch(self, x: torch.Tensor, cond: torch.Tensor | None, size: int):
-        idx = torch.randint(x.shape[0], (size,), generator=self.generator, device=self.device)
-        return x[idx], (cond[idx] if cond is not None else None)
+    def _batch(self, x: torch.Tensor, cond: torch.Tensor | None, idx: torch.Tensor):
+        """Rows idx (runs, B) of each run's samples x (runs, N, ...)."""
+        return x[self._rows, idx], (cond[self._rows, idx] if cond is not None else None)
+
+    def _indices(self, n: int, *shape: int) -> torch.Tensor:
+        """Uniform sample indices of shape (*shape[:-1], runs, shape[-1]) into N = n samples."""
+        return torch.randint(n, (*shape[:-1], self.runs, shape[-1]), generator=self.generator, device=self.device)
 
     def step(self, data: TrainData) -> torch.Tensor:
-        """One outer iteration: inner_steps U-steps, then one phi-step. Returns J on the phi batch."""
+        """One outer iteration: inner_steps U-steps, then one phi-step. Returns J on the phi batch (per run).
+
+        """
         s, m = self.s, self.manifold
+        data = data.stacked(self._point_ndim, self.runs)
+        lr = self.lr
+        n_q = data.q.shape[1]
+        inner_idx = self._indices(n_q, s.inner_steps, s.batch_size)  # one draw for all U-steps
         self.phi.requires_grad_(False)
-        for _ in range(s.inner_steps):
-            q, qc = self._batch(data.q, data.q_cond, s.batch_size)
-            loss_u = inner_objective(m, self.phi, self.field, q, qc)
-            self.opt_field.zero_grad(set_to_none=True)
+        for i in range(s.inner_steps):
+            q, qc = self._batch(data.q, data.q_cond, inner_idx[i])
+            loss_u = inner_objective(m, self.phi, self.field, q, qc).sum()
+            self.opt_field.zero_grad()
             loss_u.backward()
-            self.opt_field.step()
+            self.opt_field.step(lr)
         self.phi.requires_grad_(True)
 
         # phi sees one batch per outer iteration against U's inner_steps: a larger phi batch
         # lowers the noise of the potential (hence of T = exp(-grad phi)) at little cost
         b = s.phi_batch_size or s.batch_size
-        p, pc = self._batch(data.p, data.p_cond, b)
-        q, qc = self._batch(data.q, data.q_cond, b)
+        p, pc = self._batch(data.p, data.p_cond, self._indices(data.p.shape[1], b))
+        q, qc = self._batch(data.q, data.q_cond, self._indices(n_q, b))
         with torch.no_grad():
             moved = pullback(m, self.field, q, qc)
-            cost = 0.5 * m.sq_dist(moved, q).mean()
-        phi_p, phi_moved = self.phi(p, pc).mean(), self.phi(moved, qc).mean()
-        loss_phi = phi_moved - phi_p  # maximise J in phi
+            cost = 0.5 * m.sq_dist(moved, q).mean(-1)
+        loss_phi = self.phi(moved, qc).mean(-1) - self.phi(p, pc).mean(-1)  # maximise J in phi
         if s.lipschitz_penalty and m.diameter:
             loss_phi = loss_phi + s.lipschitz_penalty * self.lipschitz_excess(p, pc, moved, qc)
-        self.opt_phi.zero_grad(set_to_none=True)
-        loss_phi.backward()
-        self.opt_phi.step()
-        for sched in self.scheds:
-            sched.step()
+        self.opt_phi.zero_grad()
+        loss_phi.sum().backward()
+        self.opt_phi.step(lr)
         if self.ema is not None and self.iteration >= self._average_start:
             self.ema[0].update(self.phi)
             self.ema[1].update(self.field)
@@ -239,7 +316,7 @@ class Trainer:
         for z, c in ((p, pc), (moved, qc)):
             grad = m.riemannian_grad(lambda w: self.phi(w, c), z, create_graph=True)
             norm = ((grad * grad) * g.to(grad)).sum(-1).clamp_min(1e-12).sqrt()
-            excess.append(torch.relu(norm - m.diameter).pow(2).mean())
+            excess.append(torch.relu(norm - m.diameter).pow(2).mean(-1))
         return 0.5 * (excess[0] + excess[1])
 
     def _handle_signal(self, signum, frame):
@@ -266,7 +343,8 @@ class Trainer:
         if in_main:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 old[sig] = signal.signal(sig, self._handle_signal)
-        acc = torch.zeros((), device=self.device)
+        data = data.stacked(self._point_ndim, self.runs)
+        acc = torch.zeros(self.runs, device=self.device)
         n_acc = 0
         t0 = time.perf_counter()
         stop = s.iterations if until is None else min(int(until), s.iterations)
@@ -280,14 +358,14 @@ class Trainer:
                 bar.update(1)
                 last = self.iteration == stop
                 if self.iteration % s.log_every == 0 or last:
-                    value = float(acc) / n_acc  # the only host sync of the loop
+                    value = float(acc.mean()) / n_acc  # the only host sync of the loop (mean over runs)
                     acc.zero_()
                     n_acc = 0
                     if not math.isfinite(value) or not self._params_finite():
                         raise NumericalFault(self.iteration)
                     self.history.iterations.append(self.iteration)
                     self.history.objective.append(value)
-                    bar.set_postfix(J=f"{value:.4f}", lr=f"{self.scheds[0].get_last_lr()[0]:.1e}")
+                    bar.set_postfix(J=f"{value:.4f}", lr=f"{self.lr:.1e}")
                 if (score_fn is not None and s.select_every and self.iteration % s.select_every == 0
                         and self.iteration >= s.select_from * s.iterations):
                     self._select(score_fn)

@@ -1,0 +1,247 @@
+"""Python API: fit and apply transport maps on a manifold from samples, without Hydra.
+
+    from otm import fit_transport, manifolds
+    m = fit_transport(manifolds.SO3(), p_samples, q_samples, iterations=5000)
+    m.forward(x); m.backward(y); m.trajectory(x, t)
+
+    c = fit_conditional(manifolds.Circle(), x_samples, y_samples, iterations=3000)
+    c.sample_posterior(x_prior, y_obs)
+
+Points are in the manifold's own representation (S1: angles in [0, 2pi), shape (n,); SE(2):
+(n, 3) rows x, y, theta; SO(3): (n, 3, 3) rotations). Inputs may be numpy arrays or torch
+tensors; numpy input gives numpy output, a tensor gives a tensor on the input's device. The
+defaults of every knob are otm's recipe, read from the shipped configs
+(conf/optimizer/adam.yaml, conf/network/residual.yaml; fit_conditional also conf/filter.yaml's
+optimizer keys). `otm train` builds its networks and trainer with the same function
+(:func:`otm.transport.run.build_trainer`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, replace
+from typing import Any
+
+import numpy as np
+import torch
+
+from otm.cli import CONF_DIR
+from otm.config import ConfigError, NetworkSettings, parse_device, parse_network, parse_optimizer
+from otm.filtering.conditional import ConditionalMap
+from otm.manifolds import Manifold
+from otm.transport.maps import TransportMap
+from otm.transport.run import build_trainer
+from otm.transport.trainer import OptimizerSettings, TrainData
+
+__all__ = ["fit_transport", "fit_conditional", "TransportFit", "ConditionalFit", "default_settings"]
+
+#: keyword arguments that are network settings (the rest are optimizer settings)
+_NETWORK_KEYS = {f for f in NetworkSettings.__dataclass_fields__}
+_OPTIMIZER_KEYS = {f for f in OptimizerSettings.__dataclass_fields__} - {"name"}
+
+
+def _load(relative: str) -> dict:
+    from omegaconf import OmegaConf
+
+    path = CONF_DIR / relative
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: otm's shipped configs are not here (install otm with "
+                                f"`pip install -e .` from the repository)")
+    return OmegaConf.to_container(OmegaConf.load(path), resolve=False)
+
+
+def default_settings(conditional: bool = False) -> tuple[dict, dict]:
+    """(optimizer, network) defaults as plain dicts, from conf/optimizer/adam.yaml and
+    conf/network/residual.yaml; ``conditional`` adds conf/filter.yaml's literal optimizer keys
+    (the filter's phi-step batch), as `otm filter` composes them."""
+    opt, net = _load("optimizer/adam.yaml"), _load("network/residual.yaml")
+    if conditional:
+        extra = _load("filter.yaml").get("optimizer") or {}
+        opt.update({k: v for k, v in extra.items() if not (isinstance(v, str) and "${" in v)})
+    return opt, net
+
+
+def _settings(conditional: bool, n: int, options: dict[str, Any]) -> tuple[OptimizerSettings, NetworkSettings]:
+    opt, net = default_settings(conditional)
+    for key, value in options.items():
+        if value is None:
+            continue
+        if key in _NETWORK_KEYS:
+            net[key] = value
+        elif key in _OPTIMIZER_KEYS:
+            opt[key] = list(value) if key == "betas" else value
+        else:
+            allowed = ", ".join(sorted(_NETWORK_KEYS | _OPTIMIZER_KEYS | {"seed", "device", "threads", "progress"}))
+            raise TypeError(f"unknown keyword argument {key!r}; allowed: {allowed}")
+    settings, network = parse_optimizer(opt, prefix=""), parse_network(net, prefix="")
+    if not conditional and "phi_batch_size" not in options:
+        # the recipe's phi batch (1024) is for 10^5 samples; a smaller sample set caps it
+        settings = replace(settings, phi_batch_size=min(settings.phi_batch_size, n))
+    for key in ("batch_size", "phi_batch_size"):
+        if getattr(settings, key) > n:
+            raise ConfigError(f"{key}={getattr(settings, key)}: must be <= the number of samples ({n})")
+    return settings, network
+
+
+def _points(manifold: Manifold, x, what: str, device=None) -> torch.Tensor:
+    """x as a float tensor of valid points (numpy or torch input)."""
+    t = torch.as_tensor(np.asarray(x) if not isinstance(x, torch.Tensor) else x)
+    t = t.to(torch.get_default_dtype())
+    if tuple(t.shape) == tuple(manifold.point_shape):
+        shape = ", ".join(["n", *map(str, manifold.point_shape)])
+        raise ValueError(f"{what}: expected a batch of points of shape ({shape}), got one point; pass {what}[None]")
+    reason = manifold.validate_points(t.detach().cpu())
+    if reason is not None:
+        raise ValueError(f"{what}: {reason}")
+    return t.to(device) if device is not None else t
+
+
+def _observations(y, n: int, what: str) -> torch.Tensor:
+    t = torch.as_tensor(np.asarray(y) if not isinstance(y, torch.Tensor) else y).to(torch.get_default_dtype())
+    t = t.reshape(t.shape[0], -1) if t.dim() else t.reshape(1, 1)
+    if t.shape[0] != n:
+        raise ValueError(f"{what}: {t.shape[0]} observations for {n} points (one row per point)")
+    if not torch.isfinite(t).all():
+        raise ValueError(f"{what}: row {int(torch.nonzero(~torch.isfinite(t).all(-1))[0, 0]) + 1}: non-finite value")
+    return t
+
+
+def _like(out: torch.Tensor, x):
+    """out in the type of the user's input x: numpy for numpy, else a tensor on x's device."""
+    if isinstance(x, torch.Tensor):
+        return out.to(x.device)
+    return out.detach().cpu().numpy()
+
+
+class _Fit:
+    def __init__(self, manifold: Manifold, trainer, settings: OptimizerSettings, network: NetworkSettings):
+        self.manifold, self.trainer = manifold, trainer
+        self.device = trainer.device
+        self.settings, self.network = settings, network
+        phi, field = trainer.eval_networks
+        self.phi, self.field = phi.eval(), field.eval()
+
+    @property
+    def history(self) -> dict[str, list]:
+        """The objective J every ``log_every`` iterations: {"iteration": [...], "objective": [...]}."""
+        return {"iteration": list(self.trainer.history.iterations), "objective": list(self.trainer.history.objective)}
+
+    def config(self) -> dict:
+        """The settings this map was trained with (optimizer and network)."""
+        return {"optimizer": asdict(self.settings), "network": asdict(self.network)}
+
+
+class TransportFit(_Fit):
+    """A learned OT map: ``forward`` T(z) = exp_z(-grad phi(z)), ``backward`` T^-1(z') = exp_z'(-U(z')),
+    ``trajectory`` the geodesics X(t) = exp_z(-t grad phi(z))."""
+
+    def __init__(self, manifold, trainer, settings, network):
+        super().__init__(manifold, trainer, settings, network)
+        self.map = TransportMap(manifold, self.phi, self.field)
+
+    def forward(self, x):
+        """Source points pushed to the target: exp_x(-grad phi(x))."""
+        return _like(self.map.forward(_points(self.manifold, x, "x", self.device)), x)
+
+    def backward(self, y):
+        """Target points pulled back to the source: exp_y(-U(y))."""
+        return _like(self.map.backward(_points(self.manifold, y, "y", self.device)), y)
+
+    def trajectory(self, x, t):
+        """Points X(t) = exp_x(-t grad phi(x)) for times t (a number or shape (k,)): shape (k, *x.shape)."""
+        tt = torch.as_tensor(np.asarray(t) if not isinstance(t, torch.Tensor) else t,
+                             dtype=torch.get_default_dtype()).reshape(-1).to(self.device)
+        return _like(self.map.trajectory(_points(self.manifold, x, "x", self.device), tt), x)
+
+    __call__ = forward
+
+
+class ConditionalFit(_Fit):
+    """A learned conditional map (block-triangular transport): for an observation y_obs it carries
+    prior particles x to the posterior, x -> exp_x(-U(x, y_obs))."""
+
+    def __init__(self, manifold, trainer, settings, network):
+        super().__init__(manifold, trainer, settings, network)
+        self.map = ConditionalMap(manifold, self.field, self.phi)
+        self.obs_dim = self.field.cond_dim
+
+    def apply(self, x, y):
+        """exp_x(-U(x, y)): ``y`` is one observation (m,), broadcast to every x, or one per point (n, m)."""
+        z = _points(self.manifold, x, "x", self.device)
+        yy = torch.as_tensor(np.asarray(y) if not isinstance(y, torch.Tensor) else y, dtype=z.dtype)
+        yy = yy.reshape(-1, self.obs_dim)
+        if yy.shape[0] not in (1, z.shape[0]):
+            raise ValueError(f"y: {yy.shape[0]} observations for {z.shape[0]} points (give one, or one per point)")
+        return _like(self.map.apply(z, yy.to(self.device)), x)
+
+    def sample_posterior(self, x_prior, y_obs):
+        """Posterior particles for the observation y_obs (m,) from prior particles x_prior (n, ...)."""
+        return self.apply(x_prior, y_obs)
+
+    __call__ = apply
+
+
+def _threads(threads: int | None) -> int:
+    """torch CPU threads for training: None takes conf/train.yaml's ``threads``; 0 keeps torch's."""
+    value = _load("train.yaml").get("threads", 0) if threads is None else threads
+    if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+        raise ConfigError(f"threads={value!r}: must be an integer >= 0 (0: torch's default)")
+    return value
+
+
+def _fit(manifold: Manifold, data: TrainData, cond, settings, network, seed: int, device: str, progress: bool,
+         threads: int):
+    old = torch.get_num_threads()
+    if threads:
+        torch.set_num_threads(threads)
+    try:
+        trainer = build_trainer(manifold, network, settings, seed, torch.device(device), cond=cond)
+        dev = trainer.device
+        data = TrainData(p=data.p.to(dev), q=data.q.to(dev),
+                         p_cond=None if data.p_cond is None else data.p_cond.to(dev),
+                         q_cond=None if data.q_cond is None else data.q_cond.to(dev))
+        trainer.fit(data, progress=progress)
+    finally:
+        torch.set_num_threads(old)
+    return trainer
+
+
+def fit_transport(manifold: Manifold, source, target, *, iterations: int | None = None,
+                  batch_size: int | None = None, lr: float | None = None, width: int | None = None,
+                  blocks: int | None = None, seed: int = 0, device: str = "cpu", threads: int | None = None,
+                  progress: bool = True, **options) -> TransportFit:
+    """Learn the OT map from the distribution of ``source`` samples (P) to that of ``target`` (Q).
+
+    Solves the max-min problem (eq. max-min-OT) over a potential phi and a vector field U with
+    otm's recipe; None keeps a knob's shipped default. ``options``: any other key of
+    conf/optimizer/*.yaml or conf/network/*.yaml (``phi_batch_size``, ``inner_steps``,
+    ``lr_final``, ``schedule``, ``ema_decay``, ``activation``, ``input_gain``, ...). The phi batch
+    defaults to min(1024, number of samples). ``device``: cpu, cuda or auto. ``threads``: torch CPU
+    threads while training (None: conf/train.yaml's, 1; 0: leave torch's setting), restored afterwards.
+    """
+    p = _points(manifold, source, "source")
+    q = _points(manifold, target, "target")
+    n = min(p.shape[0], q.shape[0])
+    settings, network = _settings(False, n, dict(options, iterations=iterations, batch_size=batch_size,
+                                                 lr=lr, width=width, blocks=blocks))
+    trainer = _fit(manifold, TrainData(p=p, q=q), None, settings, network, int(seed), parse_device(device),
+                   progress, _threads(threads))
+    return TransportFit(manifold, trainer, settings, network)
+
+
+def fit_conditional(manifold: Manifold, x_samples, y_samples, *, iterations: int | None = None,
+                    batch_size: int | None = None, lr: float | None = None, width: int | None = None,
+                    blocks: int | None = None, seed: int = 0, device: str = "cpu", threads: int | None = None,
+                    progress: bool = True, **options) -> ConditionalFit:
+    """Learn the conditional map of the joint samples (x_i, y_i) ~ P_XY (x from the prior, y its
+    observation): phi(x, y) trains on the pairs, U(x, y) on the independent coupling (y shuffled),
+    as `otm filter` does (eq. max-min-OT-FPF). ``y_samples``: shape (n,) or (n, m).
+    """
+    x = _points(manifold, x_samples, "x_samples")
+    y = _observations(y_samples, x.shape[0], "y_samples")
+    settings, network = _settings(True, x.shape[0], dict(options, iterations=iterations, batch_size=batch_size,
+                                                         lr=lr, width=width, blocks=blocks))
+    perm = torch.randperm(x.shape[0], generator=torch.Generator().manual_seed(int(seed)))
+    data = TrainData(p=x, q=x, p_cond=y, q_cond=y[perm])
+    trainer = _fit(manifold, data, y, settings, network, int(seed), parse_device(device), progress,
+                   _threads(threads))
+    return ConditionalFit(manifold, trainer, settings, network)
