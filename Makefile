@@ -20,7 +20,7 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)  ## create .venv and install otm (CPU torch pinned; override: make install TORCH=torch)
 
-train: $(STAMP)  ## the default run: OT on the circle, paper case (1), ~2.5 min on 2 cores
+train: $(STAMP)  ## the default run: OT on the circle, paper case (1), ~2 min on 2 cores
 	$(BIN)/otm train $(ARGS)
 
 filter: $(STAMP)  ## the default filter: heading on the circle from one range reading (ARGS="model=s1_dynamic")

@@ -157,30 +157,44 @@ def final_objective(args) -> dict:
 
 
 def end_to_end(args, out_dir: Path) -> dict:
-    res = {}
-    say("\n4. End to end (wall time of the command, subprocess)")
+    """Each command's wall time, two commands at a time (each runs one torch thread, as configured)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    say("\n4. End to end (wall time of each command in a subprocess, two at a time)")
     jobs = [(f"otm train manifold={n} distribution={n}", ["train", f"manifold={n}", f"distribution={n}"])
-            for n in MANIFOLDS]
-    jobs.append(("otm filter model=s1_dynamic", ["filter", "model=s1_dynamic"]))
-    for label, cmd in jobs:
+            for n in ("so3", "se2", "s1")]
+    jobs.insert(1, ("otm filter model=s1_dynamic", ["filter", "model=s1_dynamic"]))
+
+    def run(job):
+        label, cmd = job
         run_dir = out_dir / "runs" / "_".join(c.replace("=", "-") for c in cmd)
-        extra = args.e2e_overrides.get(cmd[0], [])
         t = time.perf_counter()
-        proc = subprocess.run([sys.executable, "-m", "otm", *cmd, *extra, f"hydra.run.dir={run_dir}"],
+        proc = subprocess.run([sys.executable, "-m", "otm", *cmd, f"hydra.run.dir={run_dir}"],
                               cwd=ROOT, capture_output=True, text=True)
-        wall = time.perf_counter() - t
-        entry = {"command": " ".join(["otm", *cmd, *extra]), "wall_s": wall, "returncode": proc.returncode}
+        entry = {"command": " ".join(["otm", *cmd]), "wall_s": time.perf_counter() - t,
+                 "returncode": proc.returncode}
         metrics = run_dir / "metrics.json"
         if metrics.is_file():
             mj = json.loads(metrics.read_text())
-            if "filter_time_s" in mj:
-                entry["filter_time_s"] = mj["filter_time_s"]
-        res[label] = entry
-        line = f"  {entry['command']:60} {wall:7.1f} s"
-        if "filter_time_s" in entry:
-            line += "   (" + ", ".join(f"{k} {v:.1f} s" for k, v in entry["filter_time_s"].items()) + ")"
+            for key in ("filter_time_s", "train_wall_time_s"):
+                if key in mj:
+                    entry[key] = mj[key]
         if proc.returncode:
-            line += f"   FAILED ({proc.returncode}): {proc.stderr.strip().splitlines()[-1:]}"
+            entry["error"] = proc.stderr.strip().splitlines()[-1:]
+        return label, entry
+
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        res = dict(pool.map(run, jobs))
+    for label, _ in sorted(jobs):
+        entry = res[label]
+        line = f"  {entry['command']:45} {entry['wall_s']:7.1f} s"
+        if "train_wall_time_s" in entry:
+            line += f"   (training {entry['train_wall_time_s']:.1f} s)"
+        if "filter_time_s" in entry:
+            line += "   (analysis steps, 2 setups x 10 simulations: " + ", ".join(
+                f"{k} {v:.1f} s" for k, v in entry["filter_time_s"].items()) + ")"
+        if entry["returncode"]:
+            line += f"   FAILED ({entry['returncode']}): {entry.get('error')}"
         say(line)
     return res
 
@@ -207,14 +221,14 @@ import json, resource, sys, time, torch
 from otm.manifolds import build_manifold
 from otm.metrics import energy_distance
 torch.set_num_threads(1)
-m = build_manifold("s1")
 rows = []
-for n in {sizes!r}:
+for name, n in {points!r}:
+    m = build_manifold(name)
     g = torch.Generator().manual_seed(0)
     x, y = m.random_uniform(n, g), m.random_uniform(n, g)
     t = time.perf_counter()
     energy_distance(m, x, y)
-    rows.append(dict(n=n, s=time.perf_counter() - t,
+    rows.append(dict(manifold=name, n=n, s=time.perf_counter() - t,
                      peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024))
 print(json.dumps(rows))
 """
@@ -237,10 +251,10 @@ def scaling(args, out_dir: Path) -> dict:
         say(f"  {kind:8} " + "  ".join(
             f"{r['value']}: {1e3 * r['s_per_iter']:.1f} ms ({r['s_per_iter'] / base['s_per_iter']:.2f}x), "
             f"{r['peak_rss_mb']:.0f} MB" for r in rows))
-    rows = child(METRIC_CHILD.format(sizes=args.metric_sizes))
+    rows = child(METRIC_CHILD.format(points=args.metric_points))
     res["energy_distance"] = rows
-    say("  energy distance (chunked), n: " + "  ".join(
-        f"{r['n']}: {r['s']:.2f} s, {r['peak_rss_mb']:.0f} MB" for r in rows))
+    say("  energy distance, n (S1: sorted closed form; SO(3): pairwise in 2048-row tiles): " + "  ".join(
+        f"{r['manifold']} {r['n']}: {r['s']:.2f} s, {r['peak_rss_mb']:.0f} MB" for r in rows))
     plot_scaling(res, out_dir / "scaling.png")
     return res
 
@@ -276,14 +290,14 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
     if args.quick:
         args.repeats, args.iters, args.objective_iters, args.scale_iters = 2, 5, 20, 3
-        args.batches, args.n_trains, args.dims, args.metric_sizes = [64, 256], [1000, 4000], [1, 4], [500, 1000]
+        args.batches, args.n_trains, args.dims = [64, 256], [1000, 4000], [1, 4]
+        args.metric_points = [("s1", 1000), ("so3", 500)]
     else:
-        args.repeats, args.iters, args.objective_iters, args.scale_iters = 5, 60, 1000, 30
+        args.repeats, args.iters, args.objective_iters, args.scale_iters = 5, 50, 1000, 60
         args.batches = [64, 256, 1024, 4096]
         args.n_trains = [1000, 10_000, 100_000]
         args.dims = [1, 4, 16, 64]
-        args.metric_sizes = [1000, 10_000, 100_000]
-    args.e2e_overrides = {}
+        args.metric_points = [("s1", 1000), ("s1", 100_000), ("so3", 1000), ("so3", 10_000), ("so3", 20_000)]
     out_dir = Path(args.out) / datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
