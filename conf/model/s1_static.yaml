@@ -14,6 +14,6 @@ y: null                # the observation; null: a true heading is drawn from the
 n: 2000                # prior particles mapped to the posterior (and weighted by SIR)
 n_train: 100000       # joint samples (x, y) the conditional map is trained on (the paper's largest; 10^4 measured worse)
 iterations: 3000       # outer (phi) iterations of the training (optimizer.iterations follows it)
-ema_decay: 0.995      # the map uses an exponential average of the weights (optimizer.ema_decay follows it)
+ema_decay: 0.998      # exponential average of the weights for the map (optimizer.ema_decay follows it); 0.995: final/best ED up to 2.02, see README
 exact:
   n_grid: 2000         # grid points of the exact posterior on [0, 2pi)
