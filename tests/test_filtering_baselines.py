@@ -5,7 +5,7 @@ import math
 
 import torch
 
-from otm.filtering.enkf import ensemble_base_point, enkf_update, enkf_update_manifold, karcher_mean
+from otm.filtering.enkf import enkf_update, enkf_update_manifold
 from otm.filtering.exact import (grid_posterior_s1, grid_posterior_se2, sample_posterior_so3, sample_vmf_s2,
                                  vmf_log_density, vmf_mean_resultant_length)
 from otm.filtering.models import CircleRangeSensor, LinearGaussian, ObservationModel, PoseRangeSensor, RotationSensor
@@ -111,7 +111,7 @@ def test_enkf_on_s1_unwraps_around_circular_mean():
     g = torch.Generator().manual_seed(4)
     circle = Circle()
     x = circle.wrap(0.3 * torch.randn(N, generator=g))
-    assert float(angle_diff(ensemble_base_point(circle, x), torch.tensor(0.0)).abs()) < 0.01
+    assert float(angle_diff(circle.mean(x), torch.tensor(0.0)).abs()) < 0.01
     y = torch.tensor([0.2])
     post = enkf_update_manifold(_AngleSensor(), x, y, g)
     assert circle.validate_points(post) is None
@@ -127,7 +127,7 @@ def test_karcher_mean_on_so3():
     so3 = SO3()
     centre = so3.point([0.3, -0.2, 1.0])
     x = so3.exp(centre.expand(200, 3, 3), 0.1 * torch.randn(200, 3, generator=g))
-    assert float(so3.dist(karcher_mean(so3, x), centre)) < 0.05
+    assert float(so3.dist(so3.mean(x), centre)) < 0.05
     # the generic tangent EnKF runs on SO(3) too and returns rotations
     post = enkf_update_manifold(RotationSensor(), x, RotationSensor().h(centre[None])[0], g)
     assert post.shape == (200, 3, 3) and so3.validate_points(post) is None

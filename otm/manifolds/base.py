@@ -97,6 +97,17 @@ class Manifold(ABC):
             (g,) = torch.autograd.grad(out, v, create_graph=create_graph)
         return g / self.metric_diag().to(g)
 
+    def mean(self, x: torch.Tensor, iters: int = 20, tol: float = 1e-7) -> torch.Tensor:
+        """A mean point of the samples x (n, ...): here the Karcher (Frechet) fixed point
+        b <- exp_b(mean_i log_b(x_i)) from x[0]; manifolds with a closed form override it."""
+        b = x[0]
+        for _ in range(iters):
+            v = self.log(b.expand_as(x), x).mean(0)
+            b = self.exp(b, v)
+            if float(v.norm()) < tol:
+                break
+        return b
+
     def geodesic(self, z: torch.Tensor, v: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         """Points exp_z(t v) for times t of shape (k,): returns (k, *z.shape)."""
         k = t.shape[0]

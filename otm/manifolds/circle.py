@@ -65,6 +65,10 @@ class Circle(Manifold):
     def random_uniform(self, n, generator=None, low=-1.0, high=1.0):
         return TWO_PI * torch.rand(n, generator=generator)
 
+    def mean(self, x, iters=20, tol=1e-7):
+        """The circular mean atan2(mean sin, mean cos)."""
+        return wrap_angle(torch.atan2(torch.sin(x).mean(0), torch.cos(x).mean(0)))
+
     def wrap(self, z):
         return wrap_angle(z)
 

@@ -48,5 +48,8 @@ class Euclidean(Manifold):
     def random_uniform(self, n, generator=None, low=-1.0, high=1.0):
         return low + (high - low) * torch.rand(n, self.dim, generator=generator)
 
+    def mean(self, x, iters=20, tol=1e-7):
+        return x.mean(0)
+
     def __repr__(self):
         return f"Euclidean(dim={self.dim})"

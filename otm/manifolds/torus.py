@@ -52,6 +52,10 @@ class Torus(Manifold):
     def random_uniform(self, n, generator=None, low=-1.0, high=1.0):
         return TWO_PI * torch.rand(n, self.dim, generator=generator)
 
+    def mean(self, x, iters=20, tol=1e-7):
+        """The circular mean of each angle."""
+        return wrap_angle(torch.atan2(torch.sin(x).mean(0), torch.cos(x).mean(0)))
+
     def wrap(self, z):
         return wrap_angle(z)
 
