@@ -94,7 +94,7 @@ class Adam:
 
     The update of ``torch.optim.Adam(fused=True)``, through torch's functional ``adam`` (one
     fused kernel for all the tensors), without ``Optimizer.step``'s per-call bookkeeping: for
-    these tiny networks that bookkeeping cost more than the update (measured: ~160 of ~180 us).
+    these tiny networks that bookkeeping cost more than the update (profiled: ~160 of ~180 us a call).
     """
 
     def __init__(self, params, betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8):
