@@ -549,8 +549,11 @@ def _quiet(name: str):
 
 
 def simulate(exp: FilterExperiment, u_filter: float, sims: list[int], stop: _StopFlag | None = None,
-             desc: str = "") -> list[dict]:
-    """Simulations ``sims`` side by side: truth, observations, the filters' particles (steps + 1, n), errors (steps,).
+             desc: str = "") -> tuple[dict, list[dict]]:
+    """Simulations ``sims`` side by side: (seconds per filter, one result per simulation).
+
+    Each result holds the truth, the observations, the filters' particles (steps + 1, n) and
+    their squared errors (steps,).
 
     Every filter starts from the same prior particles and sees the same observations; the truth
     moves with ``model.u_true``, the filters propagate with ``u_filter``. Truths, particles, EnKF
@@ -612,9 +615,10 @@ def simulate(exp: FilterExperiment, u_filter: float, sims: list[int], stop: _Sto
     traj = {k: torch.stack(v, dim=1) for k, v in traj.items()}  # (K, steps + 1, n)
     log.info("analysis steps, %d simulations x %d steps: %s", k_sims, s.steps,
              ", ".join(f"{k} {v:.1f} s" for k, v in seconds.items()))
-    return seconds, [{"truth": torch.cat([torch.tensor([theta0[i]]), truth[i]]), "obs": obs[i, :, 0],
-             **{f"traj_{k}": traj[k][i] for k in FILTERS},
-             **{f"sq_err_{k}": sq_err[k][i] for k in FILTERS}} for i in range(k_sims)]
+    results = [{"truth": torch.cat([torch.tensor([theta0[i]]), truth[i]]), "obs": obs[i, :, 0],
+                **{f"traj_{k}": traj[k][i] for k in FILTERS},
+                **{f"sq_err_{k}": sq_err[k][i] for k in FILTERS}} for i in range(k_sims)]
+    return seconds, results
 
 
 def run_dynamic(exp: FilterExperiment, out_dir: Path) -> dict:

@@ -20,7 +20,6 @@ class _ManifoldNet(nn.Module):
         super().__init__()
         self.manifold = manifold
         self.cond_dim = int(cond_dim)
-        self.runs = int(runs)
         self.body = ResidualMLP(manifold.embed_dim + self.cond_dim, out_dim, width, blocks, activation,
                                 zero_init, input_gain, runs)
         # observations enter standardised, (y - shift) / scale, so the network sees them on
@@ -28,6 +27,11 @@ class _ManifoldNet(nn.Module):
         if self.cond_dim:
             self.register_buffer("cond_shift", torch.zeros(self.runs, self.cond_dim))
             self.register_buffer("cond_scale", torch.ones(self.runs, self.cond_dim))
+
+    @property
+    def runs(self) -> int:
+        """Number of stacked independent networks."""
+        return self.body.runs
 
     @torch.no_grad()
     def standardise_condition(self, y: torch.Tensor) -> None:

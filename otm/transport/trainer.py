@@ -111,9 +111,9 @@ class Adam:
 
     @torch.no_grad()
     def step(self, lr: float) -> None:
-        adam(self.params, [p.grad for p in self.params], self.exp_avg, self.exp_avg_sq, [],
-            self.steps, fused=True, amsgrad=False, beta1=self.beta1, beta2=self.beta2,
-            lr=float(lr), weight_decay=0.0, eps=self.eps, maximize=False)
+        adam(self.params, [p.grad for p in self.params], self.exp_avg, self.exp_avg_sq, [], self.steps,
+             fused=True, amsgrad=False, beta1=self.beta1, beta2=self.beta2, lr=float(lr), weight_decay=0.0,
+             eps=self.eps, maximize=False)
 
     def state_dict(self) -> dict:
         return {"exp_avg": self.exp_avg, "exp_avg_sq": self.exp_avg_sq, "steps": self.steps}
@@ -270,9 +270,7 @@ class Trainer:
         return torch.randint(n, (*shape[:-1], self.runs, shape[-1]), generator=self.generator, device=self.device)
 
     def step(self, data: TrainData) -> torch.Tensor:
-        """One outer iteration: inner_steps U-steps, then one phi-step. Returns J on the phi batch (per run).
-
-        """
+        """One outer iteration: inner_steps U-steps, then one phi-step. Returns J on the phi batch (per run)."""
         s, m = self.s, self.manifold
         data = data.stacked(self._point_ndim, self.runs)
         lr = self.lr
@@ -343,7 +341,6 @@ class Trainer:
         if in_main:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 old[sig] = signal.signal(sig, self._handle_signal)
-        data = data.stacked(self._point_ndim, self.runs)
         acc = torch.zeros(self.runs, device=self.device)
         n_acc = 0
         t0 = time.perf_counter()
