@@ -29,7 +29,7 @@ filter: $(STAMP)  ## the default filter: heading on the circle from one range re
 test: $(STAMP)  ## run the test suite
 	$(BIN)/python -m pytest
 
-bench: $(STAMP)  ## training-loop speed against a plain eager loop, end-to-end times, scaling (~7 min)
+bench: $(STAMP)  ## training-loop speed against a plain eager loop, end-to-end times, scaling (~9 min, compiles included)
 	$(BIN)/python benchmarks/bench.py $(ARGS)
 
 accuracy: $(STAMP)  ## the README's accuracy table: 4 paper transport cases x 3 seeds

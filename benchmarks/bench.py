@@ -13,8 +13,10 @@ Prints a table per section and writes outputs/bench/<timestamp>/bench.json and s
    samples and dimension (torus T^d), and the memory of the energy distance up to n = 10^5.
 
 The reference runs with torch's default thread count, as a plain script would; otm with its
-configured ``threads: 1`` (tiny matrices do not pay for a thread pool). Section 1 also times
-the reference at one thread, so that lever is visible on its own.
+configured ``threads: 1`` (tiny matrices do not pay for a thread pool) and its steps compiled, as
+``compile: auto`` runs them from 2000 iterations. Section 1 also times the reference at one thread
+and otm eager (``compile=false``), so those levers are visible on their own, and the first step's
+seconds (the compile, or its load from inductor's cache).
 """
 
 from __future__ import annotations
@@ -43,6 +45,9 @@ from otm.transport.trainer import OptimizerSettings, TrainData, Trainer  # noqa:
 PAPER = dict(batch_size=64, phi_batch_size=64, inner_steps=10, lr=1e-3, lr_final=1e-3, schedule="constant")
 MANIFOLDS = ("s1", "se2", "so3")
 DEFAULT_THREADS = torch.get_num_threads()
+#: otm's trainers compile their steps (what `compile: auto` does for runs of 2000+ iterations);
+#: --quick turns it off, the wiring check should not wait for the compiler
+COMPILE = True
 
 
 def say(msg: str = "") -> None:
@@ -51,11 +56,21 @@ def say(msg: str = "") -> None:
 
 # ---- timing helpers ----------------------------------------------------------------------
 
-def otm_trainer(m, runs: int = 1, batch: int = 64, seed: int = 0, width: int = 32) -> Trainer:
+def otm_trainer(m, runs: int = 1, batch: int = 64, seed: int = 0, width: int = 32,
+                compile: bool | None = None) -> Trainer:
+    compile = COMPILE if compile is None else compile
     torch.manual_seed(seed)
     kw = dict(width=width, blocks=2, input_gain=5.0, runs=runs)
     s = OptimizerSettings(iterations=10 ** 9, **{**PAPER, "batch_size": batch, "phi_batch_size": batch})
-    return Trainer(m, Potential(m, **kw), VectorField(m, **kw), s, seed=seed)
+    return Trainer(m, Potential(m, **kw), VectorField(m, **kw), s, seed=seed, compile=compile)
+
+
+def first_step(tr: Trainer, data: TrainData) -> float:
+    """Seconds of the first outer iteration (with compile: the compilation)."""
+    torch.set_num_threads(1)
+    t = time.perf_counter()
+    tr.step(data)
+    return time.perf_counter() - t
 
 
 def data_for(m, n: int, runs: int = 1, seed: int = 0) -> TrainData:
@@ -94,31 +109,40 @@ def single_and_stacked(args) -> dict:
     out = {}
     say("\n1-2. Throughput, outer iterations/s (10 U-steps each; batch 64, width 32, 2 blocks), "
         f"median [min-max] of {args.repeats}")
-    say(f"{'manifold':9} {'reference':>22} {'ref 1 thread':>22} {'otm':>22} {'otm/ref':>8} "
-        f"{'otm K=10 per run':>22} {'K=10/ref':>9}")
+    say("otm: compiled steps (compile: auto turns them on from 2000 iterations); otm eager: compile=false"
+        if COMPILE else "otm: eager steps (--quick: no compile)")
+    say(f"{'manifold':9} {'reference':>22} {'ref 1 thread':>22} {'otm eager':>22} {'otm':>22} {'otm/ref':>8} "
+        f"{'otm K=10 per run':>22} {'K=10/ref':>9} {'compile s':>10}")
     for name in MANIFOLDS:
         m = build_manifold(name)
         d1 = data_for(m, 10_000)
         dk = data_for(m, 10_000, runs=10)
         p, q = d1.p[0], d1.q[0]
-        ref, ref1, fast, stacked = [], [], [], []
-        tr1, trk = otm_trainer(m), otm_trainer(m, runs=10)
+        ref, ref1, eager, fast, stacked = [], [], [], [], []
+        tr0, tr1, trk = otm_trainer(m, compile=False), otm_trainer(m), otm_trainer(m, runs=10)
+        compile_s = {"single": first_step(tr1, d1), "k10": first_step(trk, dk)}
         for _ in range(args.repeats):  # alternate, so drifts in machine load hit all alike
             ref.append(1.0 / time_reference(m, p, q, args.iters))
             fast.append(1.0 / time_otm(tr1, d1, args.iters))
             ref1.append(1.0 / time_reference(m, p, q, args.iters, threads=1))
-            stacked.append(10.0 / time_otm(trk, dk, max(args.iters // 4, 5)))
-        r = {k: spread(v) for k, v in
-             {"reference": ref, "reference_1_thread": ref1, "otm": fast, "otm_k10_per_run": stacked}.items()}
+            stacked.append(10.0 / time_otm(trk, dk, max(args.iters // 2, 5)))
+            eager.append(1.0 / time_otm(tr0, d1, args.iters))
+        r = {k: spread(v) for k, v in {"reference": ref, "reference_1_thread": ref1, "otm_eager": eager,
+                                       "otm": fast, "otm_k10_per_run": stacked}.items()}
         r["ratio_single"] = r["otm"]["median"] / r["reference"]["median"]
+        r["ratio_eager"] = r["otm_eager"]["median"] / r["reference"]["median"]
         r["ratio_k10"] = r["otm_k10_per_run"]["median"] / r["reference"]["median"]
+        r["compiled"] = tr1.compiled and trk.compiled
+        r["first_step_s"] = compile_s
         out[name] = r
 
         def cell(k):
             v = r[k]
             return f"{v['median']:7.1f} [{v['min']:6.1f}-{v['max']:6.1f}]"
-        say(f"{name:9} {cell('reference'):>22} {cell('reference_1_thread'):>22} {cell('otm'):>22} "
-            f"{r['ratio_single']:7.2f}x {cell('otm_k10_per_run'):>22} {r['ratio_k10']:8.2f}x")
+        say(f"{name:9} {cell('reference'):>22} {cell('reference_1_thread'):>22} {cell('otm_eager'):>22} "
+            f"{cell('otm'):>22} {r['ratio_single']:7.2f}x {cell('otm_k10_per_run'):>22} {r['ratio_k10']:8.2f}x "
+            f"{compile_s['single']:4.0f}/{compile_s['k10']:<4.0f}")
+    say("compile s: the first outer iteration, 1 run / K = 10 (compilation, or a load from inductor's cache)")
     return out
 
 
@@ -202,8 +226,10 @@ def end_to_end(args, out_dir: Path) -> dict:
 SCALING_CHILD = r"""
 import json, resource, sys, time, torch
 sys.path.insert(0, {root!r})
+from benchmarks import bench
 from benchmarks.bench import otm_trainer, data_for, time_otm
 from otm.manifolds import build_manifold
+bench.COMPILE = {compile!r}
 rows = []
 for kind, value in {points!r}:
     m = build_manifold("torus", dim=value) if kind == "dim" else build_manifold("s1")
@@ -245,7 +271,8 @@ def scaling(args, out_dir: Path) -> dict:
     sweeps = {"batch": args.batches, "n_train": args.n_trains, "dim": args.dims}
     res = {}
     for kind, values in sweeps.items():
-        rows = child(SCALING_CHILD.format(root=str(ROOT), points=[(kind, v) for v in values], iters=args.scale_iters))
+        rows = child(SCALING_CHILD.format(root=str(ROOT), points=[(kind, v) for v in values], iters=args.scale_iters,
+                                          compile=COMPILE))
         res[kind] = rows
         base = rows[0]
         say(f"  {kind:8} " + "  ".join(
@@ -285,25 +312,29 @@ def plot_scaling(res: dict, path: Path) -> None:
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=str(ROOT / "outputs" / "bench"), help="parent folder of the timestamped output")
-    ap.add_argument("--quick", action="store_true", help="tiny sizes, no end-to-end runs (checks the wiring)")
+    ap.add_argument("--quick", action="store_true",
+                    help="tiny sizes, otm's steps eager, no end-to-end runs (checks the wiring)")
     ap.add_argument("--skip-e2e", action="store_true", help="leave out section 4")
     args = ap.parse_args(argv)
+    global COMPILE
+    COMPILE = not args.quick
     if args.quick:
         args.repeats, args.iters, args.objective_iters, args.scale_iters = 2, 5, 20, 3
         args.batches, args.n_trains, args.dims = [64, 256], [1000, 4000], [1, 4]
         args.metric_points = [("s1", 1000), ("so3", 500)]
     else:
         args.repeats, args.iters, args.objective_iters, args.scale_iters = 5, 50, 1000, 60
-        args.batches = [64, 256, 1024, 4096]
+        args.batches = [64, 512, 4096]
         args.n_trains = [1000, 10_000, 100_000]
-        args.dims = [1, 4, 16, 64]
+        args.dims = [1, 8, 64]
         args.metric_points = [("s1", 1000), ("s1", 100_000), ("so3", 1000), ("so3", 10_000), ("so3", 20_000)]
     out_dir = Path(args.out) / datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     info = {"date": datetime.now().isoformat(timespec="seconds"), "machine": platform.platform(),
             "processor": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
-            "torch": torch.__version__, "torch_default_threads": DEFAULT_THREADS, "python": platform.python_version()}
+            "torch": torch.__version__, "torch_default_threads": DEFAULT_THREADS, "python": platform.python_version(),
+            "compile": COMPILE}
     say(f"otm bench {info['date']} on {info['machine']}, {info['cpus']} CPUs, torch {info['torch']} "
         f"(default threads {DEFAULT_THREADS})")
     result = {"info": info, "throughput": single_and_stacked(args), "objective": final_objective(args)}

@@ -11,6 +11,7 @@ seed: 0
 title: null            # figure title (the paper experiments name their figure); null: a default
 device: cpu            # cpu | cuda (fails at start-up without a GPU) | auto (cuda when available, else cpu)
 threads: 1             # torch CPU threads; 1 is fastest for width-32 networks (0: torch default)
+compile: auto          # torch.compile the training steps: true | false | auto (runs of >= 2000 iterations)
 resume: null           # a run folder to continue: otm train resume=outputs/2026-12-14/10-00-00
 checkpoint_every: 500  # outer iterations between checkpoints (0: only at the end)
 

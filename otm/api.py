@@ -25,9 +25,10 @@ import numpy as np
 import torch
 
 from otm.cli import CONF_DIR
-from otm.config import ConfigError, NetworkSettings, parse_device, parse_network, parse_optimizer
+from otm.config import ConfigError, NetworkSettings, parse_compile, parse_device, parse_network, parse_optimizer
 from otm.filtering.conditional import ConditionalMap
 from otm.manifolds import Manifold
+from otm.transport.compiled import resolve_compile
 from otm.transport.maps import TransportMap
 from otm.transport.run import build_trainer
 from otm.transport.trainer import OptimizerSettings, TrainData
@@ -188,13 +189,20 @@ def _threads(threads: int | None) -> int:
     return value
 
 
+def _compile(value: bool | str | None, iterations: int) -> bool:
+    """torch.compile the training steps? None takes conf/train.yaml's ``compile`` (auto)."""
+    value = _load("train.yaml").get("compile", False) if value is None else value
+    return resolve_compile(parse_compile({"compile": value}), iterations)
+
+
 def _fit(manifold: Manifold, data: TrainData, cond, settings, network, seed: int, device: str, progress: bool,
-         threads: int):
+         threads: int, compile: bool):
     old = torch.get_num_threads()
     if threads:
         torch.set_num_threads(threads)
     try:
-        trainer = build_trainer(manifold, network, settings, seed, torch.device(device), cond=cond)
+        trainer = build_trainer(manifold, network, settings, seed, torch.device(device), cond=cond,
+                                compile=compile)
         dev = trainer.device
         data = TrainData(p=data.p.to(dev), q=data.q.to(dev),
                          p_cond=None if data.p_cond is None else data.p_cond.to(dev),
@@ -208,7 +216,7 @@ def _fit(manifold: Manifold, data: TrainData, cond, settings, network, seed: int
 def fit_transport(manifold: Manifold, source, target, *, iterations: int | None = None,
                   batch_size: int | None = None, lr: float | None = None, width: int | None = None,
                   blocks: int | None = None, seed: int = 0, device: str = "cpu", threads: int | None = None,
-                  progress: bool = True, **options) -> TransportFit:
+                  compile: bool | None = None, progress: bool = True, **options) -> TransportFit:
     """Learn the OT map from the distribution of ``source`` samples (P) to that of ``target`` (Q).
 
     Solves the max-min problem (eq. max-min-OT) over a potential phi and a vector field U with
@@ -217,6 +225,8 @@ def fit_transport(manifold: Manifold, source, target, *, iterations: int | None 
     ``lr_final``, ``schedule``, ``ema_decay``, ``activation``, ``input_gain``, ...). The phi batch
     defaults to min(1024, number of samples). ``device``: cpu, cuda or auto. ``threads``: torch CPU
     threads while training (None: conf/train.yaml's, 1; 0: leave torch's setting), restored afterwards.
+    ``compile``: torch.compile the training steps, True, False or "auto" (None: conf/train.yaml's,
+    auto: from 2000 iterations, where the 20-30 s first compile is won back).
     """
     p = _points(manifold, source, "source")
     q = _points(manifold, target, "target")
@@ -224,14 +234,14 @@ def fit_transport(manifold: Manifold, source, target, *, iterations: int | None 
     settings, network = _settings(False, n, dict(options, iterations=iterations, batch_size=batch_size,
                                                  lr=lr, width=width, blocks=blocks))
     trainer = _fit(manifold, TrainData(p=p, q=q), None, settings, network, int(seed), parse_device(device),
-                   progress, _threads(threads))
+                   progress, _threads(threads), _compile(compile, settings.iterations))
     return TransportFit(manifold, trainer, settings, network)
 
 
 def fit_conditional(manifold: Manifold, x_samples, y_samples, *, iterations: int | None = None,
                     batch_size: int | None = None, lr: float | None = None, width: int | None = None,
                     blocks: int | None = None, seed: int = 0, device: str = "cpu", threads: int | None = None,
-                    progress: bool = True, **options) -> ConditionalFit:
+                    compile: bool | None = None, progress: bool = True, **options) -> ConditionalFit:
     """Learn the conditional map of the joint samples (x_i, y_i) ~ P_XY (x from the prior, y its
     observation): phi(x, y) trains on the pairs, U(x, y) on the independent coupling (y shuffled),
     as `otm filter` does (eq. max-min-OT-FPF). ``y_samples``: shape (n,) or (n, m).
@@ -243,5 +253,5 @@ def fit_conditional(manifold: Manifold, x_samples, y_samples, *, iterations: int
     perm = torch.randperm(x.shape[0], generator=torch.Generator().manual_seed(int(seed)))
     data = TrainData(p=x, q=x, p_cond=y, q_cond=y[perm])
     trainer = _fit(manifold, data, y, settings, network, int(seed), parse_device(device), progress,
-                   _threads(threads))
+                   _threads(threads), _compile(compile, settings.iterations))
     return ConditionalFit(manifold, trainer, settings, network)

@@ -153,6 +153,14 @@ def parse_title(c: Mapping) -> str | None:
     return t
 
 
+def parse_compile(c: Mapping) -> bool | str:
+    """The top-level ``compile`` setting: torch.compile the training steps (true, false or auto)."""
+    v = c.get("compile", False)
+    require(isinstance(v, bool) or v == "auto", "compile", v,
+            "allowed: true, false, auto (compile runs of 2000 outer iterations or more)")
+    return v
+
+
 def parse_run(c: Mapping) -> tuple[int, str, str, dict]:
     """The keys every command shares: (seed, device, manifold name, manifold parameters)."""
     seed = _int(c, "seed", "")

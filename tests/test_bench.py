@@ -20,9 +20,11 @@ def test_bench_quick_writes_its_tables(tmp_path):
     assert (run / "scaling.png").stat().st_size > 10_000
     for name in ("s1", "se2", "so3"):
         r = result["throughput"][name]
-        for key in ("reference", "reference_1_thread", "otm", "otm_k10_per_run"):
+        assert r["compiled"] is False and r["first_step_s"]["single"] > 0  # --quick: eager steps
+        for key in ("reference", "reference_1_thread", "otm_eager", "otm", "otm_k10_per_run"):
             assert r[key]["min"] <= r[key]["median"] <= r[key]["max"] and r[key]["min"] > 0
         assert math.isfinite(r["ratio_single"]) and math.isfinite(r["ratio_k10"])
+    assert result["info"]["compile"] is False
     assert len(result["objective"]["otm"]) == len(result["objective"]["reference"]) == 2
     assert all(math.isfinite(v) for v in result["objective"]["otm"] + result["objective"]["reference"])
     assert [r["value"] for r in result["scaling"]["batch"]] == [64, 256]

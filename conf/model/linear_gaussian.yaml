@@ -15,6 +15,7 @@ y: [1.0]
 n: 2000
 n_train: 10000
 iterations: 2000
+batch_size: 64        # batch of both steps (optimizer.batch_size follows it)
 ema_decay: 0.995      # the map uses an exponential average of the weights (optimizer.ema_decay follows it)
 exact:
   n: 100000            # exact posterior draws (Gaussian)

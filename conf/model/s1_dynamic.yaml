@@ -22,6 +22,7 @@ simulations: 10        # independent simulations averaged for the MSE (the paper
 n: 1000                # particles of each filter (the OT map trains on them at every step)
 iterations_first: 1000 # training iterations at the first step (from fresh networks)
 iterations: 100        # training iterations at every later step (optimizer.iterations follows it)
+batch_size: 64        # batch of both steps (optimizer.batch_size follows it)
 lr_warm: 2.0e-4        # Adam's learning rate at the warm-started steps (the first uses optimizer.lr); measured
 obs_per_particle: 30   # simulated observations per particle in each step's training pairs; measured
 ema_decay: 0.0        # no weight averaging: over a short warm-started step it would lag the fit

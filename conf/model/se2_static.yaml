@@ -15,6 +15,7 @@ y: null                # the observation; null: a true pose is drawn from the pr
 n: 2000
 n_train: 100000       # joint samples (x, y) the conditional map is trained on (the paper's largest)
 iterations: 4000
+batch_size: 64        # batch of both steps (optimizer.batch_size follows it)
 ema_decay: 0.995      # the map uses an exponential average of the weights (optimizer.ema_decay follows it)
 exact:
   nx: 400              # grid cells in x

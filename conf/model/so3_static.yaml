@@ -14,6 +14,7 @@ y: [1.0, 0.0, 0.0, 0.7071067811865476]
 n: 2000
 n_train: 100000       # joint samples; 10^5 (the paper's largest): the posterior is so concentrated that 10^4 leave the map at y_obs under-resolved
 iterations: 8000      # 4000 left one mode at 0.39 (seed 0, radius 0.5); 8000: 0.42-0.45 on seeds 0-2
+batch_size: 64        # batch of both steps (optimizer.batch_size follows it)
 ema_decay: 0.995      # the map uses an exponential average of the weights (optimizer.ema_decay follows it)
 exact:
   n: 200000            # weighted proposals of the exact importance sampler

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from otm.config import (parse_network, parse_title, parse_optimizer, parse_run,
+from otm.config import (parse_compile, parse_network, parse_title, parse_optimizer, parse_run,
                         require, to_container, _float, _int)
 from otm.filtering.conditional import ConditionalMap, joint_training_data
 from otm.filtering.enkf import enkf_update_manifold
@@ -40,6 +40,7 @@ from otm.manifolds.circle import TWO_PI, angle_diff, wrap_angle
 from otm.metrics import energy_distance, noise_floor
 from otm.networks import Potential, VectorField
 from otm.transport.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from otm.transport.compiled import resolve_compile
 from otm.transport.run import check_compatible
 from otm.transport.trainer import Trainer, TrainData, TrainingInterrupted
 
@@ -50,7 +51,7 @@ CHECKPOINT = "checkpoint.pt"
 #: sensor name -> the manifold it lives on
 SENSOR_MANIFOLD = {"circle_range": "s1", "pose_range": "se2", "rotation": "so3",
                    "linear_gaussian": "euclidean"}
-_COMMON = {"name", "manifold", "mode", "sensor", "noise_std", "y", "n", "iterations", "ema_decay"}
+_COMMON = {"name", "manifold", "mode", "sensor", "noise_std", "y", "n", "iterations", "batch_size", "ema_decay"}
 _SENSOR_KEYS = {"circle_range": {"ell"}, "pose_range": {"x_low", "x_high"}, "rotation": set(),
                 "linear_gaussian": {"m0", "P0", "H"}}
 _MODE_KEYS = {"static": {"n_train", "exact", "plot_components"},
@@ -143,6 +144,11 @@ class FilterExperiment:
         self.monitor_every = _int(ev, "every", "eval.", 0)
         self.title = parse_title(c)
         self.s = self._parse_settings(mc, mode, sensor)
+        s = self.s
+        # the trainings of one process share the compiled steps: a dynamic run counts all its steps
+        total = (s.iterations_first + (s.steps - 1) * (s.iterations if s.warm_start else s.iterations_first)
+                 if mode == "dynamic" else self.opt.iterations)
+        self.compile = resolve_compile(parse_compile(c), total)
 
     # ---- validation ---------------------------------------------------------------------
 
@@ -385,7 +391,7 @@ def run_static(exp: FilterExperiment, out_dir: Path) -> dict:
     phi, field = exp.networks(exp.seed)
     for net in (phi, field):
         net.standardise_condition(data.p_cond)
-    trainer = Trainer(m, phi, field, exp.opt, seed=exp.seed, device=exp.device)
+    trainer = Trainer(m, phi, field, exp.opt, seed=exp.seed, device=exp.device, compile=exp.compile)
     trainer.meta = exp.meta()
     ckpt = out_dir / CHECKPOINT
     if exp.cfg.get("resume"):
@@ -462,7 +468,7 @@ def run_static(exp: FilterExperiment, out_dir: Path) -> dict:
         for key, pts in (("ot", ot), ("sir", sir)):
             numbers[f"{key}_mean"] = pts.double().mean(0).tolist()
             numbers[f"{key}_cov"] = torch.atleast_2d(torch.cov(pts.double().T)).tolist()
-    numbers.update({"train_wall_time_s": wall, "iterations": trainer.iteration,
+    numbers.update({"train_wall_time_s": wall, "iterations": trainer.iteration, "compiled": trainer.compiled,
                     "final_objective": trainer.history.objective[-1] if trainer.history.objective else None,
                     "seed": exp.seed, "key_metric": numbers["ed_ot_ratio"]})
     numbers["stability"] = _stability(monitored)
@@ -531,7 +537,7 @@ def _train_step(exp: FilterExperiment, phi, field, x: torch.Tensor, iterations: 
         # step's lr that shakes a fitted map more than one step's new observation moves it
         lr = exp.s.lr_warm
         opt = replace(opt, lr=lr, lr_final=min(opt.lr_final, lr))
-    trainer = Trainer(exp.manifold, phi, field, opt, seed=seed, device=exp.device)
+    trainer = Trainer(exp.manifold, phi, field, opt, seed=seed, device=exp.device, compile=exp.compile)
     trainer.fit(data, progress=False)
     return trainer
 
@@ -688,7 +694,7 @@ def run_dynamic(exp: FilterExperiment, out_dir: Path) -> dict:
             arrays[f"{name}_mse_{k}"] = _native(mse[k])
     numbers["key_metric"] = float(np.mean([v["mse_time_avg"]["ot"] for v in numbers["setups"].values()]))
     if filter_time:  # this session's seconds: each setup's wall time, each filter's analysis steps
-        numbers["timing"] = {"setup_wall_s": wall, "filter_s_per_setup": filter_time}
+        numbers["timing"] = {"setup_wall_s": wall, "filter_s_per_setup": filter_time, "compiled": exp.compile}
         numbers["filter_time_s"] = {k: sum(v[k] for v in filter_time.values()) for k in FILTERS}
     np.savez(out_dir / "trajectories.npz", **arrays)
     (out_dir / "metrics.json").write_text(json.dumps(numbers, indent=2) + "\n")

@@ -11,12 +11,13 @@ import numpy as np
 import torch
 
 from otm import metrics
-from otm.config import (ConfigError, NetworkSettings, parse_eval, parse_network, parse_run, parse_title,
-                        parse_optimizer, require, to_container, _int)
+from otm.config import (ConfigError, NetworkSettings, parse_compile, parse_eval, parse_network, parse_run,
+                        parse_title, parse_optimizer, require, to_container, _int)
 from otm.distributions import DistributionConfigError, build_distribution
 from otm.manifolds import build_manifold
 from otm.networks import Potential, VectorField
 from otm.transport.checkpoint import CheckpointError, load_checkpoint
+from otm.transport.compiled import resolve_compile
 from otm.transport.evaluate import evaluate_transport
 from otm.transport.maps import TransportMap
 from otm.transport.trainer import OptimizerSettings, Trainer, TrainData
@@ -27,12 +28,12 @@ CHECKPOINT = "checkpoint.pt"
 
 
 def build_trainer(manifold, net: NetworkSettings, opt: OptimizerSettings, seed: int, device,
-                  cond: torch.Tensor | None = None) -> Trainer:
+                  cond: torch.Tensor | None = None, compile: bool = False) -> Trainer:
     """Seeded phi and U (``torch.manual_seed(seed)``) on ``device`` and their :class:`Trainer`.
 
     ``cond`` (n, m): training observations of a conditional map; the networks then read y in R^m,
     standardised by these observations' mean and std (set before the trainer copies them for averaging).
-    Shared by `otm train` and :mod:`otm.api`.
+    ``compile``: the trainer's steps run through torch.compile. Shared by `otm train` and :mod:`otm.api`.
     """
     torch.manual_seed(seed)
     kw = net.body_kwargs()
@@ -42,7 +43,7 @@ def build_trainer(manifold, net: NetworkSettings, opt: OptimizerSettings, seed: 
     if cond is not None:
         for module in (phi, field):
             module.standardise_condition(cond.to(device))
-    return Trainer(manifold, phi, field, opt, seed=seed, device=device)
+    return Trainer(manifold, phi, field, opt, seed=seed, device=device, compile=compile)
 
 
 class TransportExperiment:
@@ -71,12 +72,14 @@ class TransportExperiment:
                     f"must be <= data.n_train={self.n_train}")
         self.checkpoint_every = _int(c, "checkpoint_every", "", 0)
         self.threads = _int(c, "threads", "", 0)
+        self.compile = resolve_compile(parse_compile(c), self.opt.iterations)
 
     def build(self):
         """Seeded networks, trainer and training data."""
         if self.threads:
             torch.set_num_threads(self.threads)
-        trainer = build_trainer(self.manifold, self.net, self.opt, self.seed, self.device)
+        trainer = build_trainer(self.manifold, self.net, self.opt, self.seed, self.device,
+                                compile=self.compile)
         trainer.meta = {"manifold": self.manifold.name, "network": dict(self.cfg["network"]),
                         "embed_dim": self.manifold.embed_dim, "tangent_dim": self.manifold.tangent_dim}
         g = torch.Generator().manual_seed(self.seed)
@@ -136,7 +139,7 @@ def run_training(cfg, out_dir: Path) -> dict:
     tmap = TransportMap(exp.manifold, phi.eval(), field.eval())
     g = torch.Generator().manual_seed(exp.seed + 1)
     samples, numbers = evaluate_transport(exp.manifold, tmap, exp.source, exp.target, exp.eval, g, exp.device)
-    numbers.update({"train_wall_time_s": wall, "iterations": trainer.iteration,
+    numbers.update({"train_wall_time_s": wall, "iterations": trainer.iteration, "compiled": trainer.compiled,
                     "selected_iteration": trainer.best["iteration"] if trainer.best else trainer.iteration,
                     "final_objective": trainer.history.objective[-1] if trainer.history.objective else None,
                     "seed": exp.seed, "manifold": exp.manifold.name})

@@ -18,6 +18,7 @@ from tqdm.auto import tqdm
 
 from otm.manifolds import Manifold
 from otm.transport.checkpoint import save_checkpoint
+from otm.transport.compiled import compiled_steps
 from otm.transport.objective import inner_objective, pullback
 
 log = logging.getLogger(__name__)
@@ -165,10 +166,14 @@ class Trainer:
     phi and U may stack ``runs`` independent networks (see :class:`~otm.networks.mlp.ResidualMLP`):
     the loss is the sum of the runs' losses, so each run's gradient is its own, and Adam, being
     elementwise, updates each run exactly as if it trained alone.
+
+    ``compile``: the steps run through torch.compile (:mod:`otm.transport.compiled`), the same
+    numbers up to rounding; not with the Lipschitz penalty (a gradient of a gradient).
     """
 
     def __init__(self, manifold: Manifold, phi: torch.nn.Module, field: torch.nn.Module,
-                 settings: OptimizerSettings, seed: int = 0, device: str | torch.device = "cpu"):
+                 settings: OptimizerSettings, seed: int = 0, device: str | torch.device = "cpu",
+                 compile: bool = False):
         self.manifold, self.phi, self.field, self.s = manifold, phi, field, settings
         self.device = torch.device(device)
         self.runs = int(getattr(phi, "runs", 1))
@@ -188,6 +193,23 @@ class Trainer:
         self.best: dict | None = None
         #: extra entries written into every checkpoint (set by the caller: config, shapes)
         self.meta: dict = {}
+        self._compiled = None
+        if compile and settings.lipschitz_penalty:
+            log.info("compile: the Lipschitz penalty differentiates a gradient; training eagerly")
+        elif compile:
+            log.info("training steps through torch.compile (the first step compiles; inductor caches on disk)")
+            self._compiled = compiled_steps(self.device.type)
+            # detached aliases of the parameters: the compiled steps update them in place, so the
+            # modules, the averages and the checkpoints see every step
+            self._phi_params = {k: v.detach() for k, v in phi.named_parameters()}
+            self._u_params = {k: v.detach() for k, v in field.named_parameters()}
+            self._lr = torch.zeros((), device=self.device)
+            self._first_compiled_call = True
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the steps run through torch.compile (False after a failed compile)."""
+        return self._compiled is not None
 
     @property
     def lr(self) -> float:
@@ -271,38 +293,69 @@ class Trainer:
 
     def step(self, data: TrainData) -> torch.Tensor:
         """One outer iteration: inner_steps U-steps, then one phi-step. Returns J on the phi batch (per run)."""
-        s, m = self.s, self.manifold
+        s = self.s
         data = data.stacked(self._point_ndim, self.runs)
         lr = self.lr
+        if self._compiled is not None:
+            self._lr.fill_(lr)
         n_q = data.q.shape[1]
         inner_idx = self._indices(n_q, s.inner_steps, s.batch_size)  # one draw for all U-steps
-        self.phi.requires_grad_(False)
         for i in range(s.inner_steps):
-            q, qc = self._batch(data.q, data.q_cond, inner_idx[i])
-            loss_u = inner_objective(m, self.phi, self.field, q, qc).sum()
-            self.opt_field.zero_grad()
-            loss_u.backward()
-            self.opt_field.step(lr)
-        self.phi.requires_grad_(True)
-
+            self._u_step(*self._batch(data.q, data.q_cond, inner_idx[i]), lr)
         # phi sees one batch per outer iteration against U's inner_steps: a larger phi batch
         # lowers the noise of the potential (hence of T = exp(-grad phi)) at little cost
         b = s.phi_batch_size or s.batch_size
         p, pc = self._batch(data.p, data.p_cond, self._indices(data.p.shape[1], b))
         q, qc = self._batch(data.q, data.q_cond, self._indices(n_q, b))
+        value = self._phi_step(p, pc, q, qc, lr)
+        if self.ema is not None and self.iteration >= self._average_start:
+            self.ema[0].update(self.phi)
+            self.ema[1].update(self.field)
+        return value.detach()
+
+    def _call_compiled(self, which: int, *batch) -> torch.Tensor | None:
+        """Run compiled step ``which`` (0: U, 1: phi); None (and eager from then on) if it fails to compile."""
+        opt = self.opt_field if which == 0 else self.opt_phi
+        try:
+            out = self._compiled[which](self.manifold, self.phi, self.field, self._phi_params, self._u_params,
+                                        (opt.exp_avg, opt.exp_avg_sq, opt.steps), *batch, self._lr,
+                                        (opt.beta1, opt.beta2), opt.eps)
+        except Exception as e:  # noqa: BLE001 - a compiler missing or failing must not stop training
+            if not self._first_compiled_call:
+                raise
+            log.warning("torch.compile failed (%s: %s); training eagerly (compile=false hides this)",
+                        type(e).__name__, str(e).splitlines()[0] if str(e) else "")
+            self._compiled = None
+            return None
+        self._first_compiled_call = False
+        return out
+
+    def _u_step(self, q, qc, lr: float) -> None:
+        if self._compiled is not None and self._call_compiled(0, q, qc) is not None:
+            return
+        self.phi.requires_grad_(False)
+        loss_u = inner_objective(self.manifold, self.phi, self.field, q, qc).sum()
+        self.opt_field.zero_grad()
+        loss_u.backward()
+        self.opt_field.step(lr)
+        self.phi.requires_grad_(True)
+
+    def _phi_step(self, p, pc, q, qc, lr: float) -> torch.Tensor:
+        if self._compiled is not None:
+            out = self._call_compiled(1, p, pc, q, qc)
+            if out is not None:
+                return out
+        m = self.manifold
         with torch.no_grad():
             moved = pullback(m, self.field, q, qc)
             cost = 0.5 * m.sq_dist(moved, q).mean(-1)
         loss_phi = self.phi(moved, qc).mean(-1) - self.phi(p, pc).mean(-1)  # maximise J in phi
-        if s.lipschitz_penalty and m.diameter:
-            loss_phi = loss_phi + s.lipschitz_penalty * self.lipschitz_excess(p, pc, moved, qc)
+        if self.s.lipschitz_penalty and m.diameter:
+            loss_phi = loss_phi + self.s.lipschitz_penalty * self.lipschitz_excess(p, pc, moved, qc)
         self.opt_phi.zero_grad()
         loss_phi.sum().backward()
         self.opt_phi.step(lr)
-        if self.ema is not None and self.iteration >= self._average_start:
-            self.ema[0].update(self.phi)
-            self.ema[1].update(self.field)
-        return (cost - loss_phi).detach()
+        return cost - loss_phi
 
     def lipschitz_excess(self, p, pc, moved, qc) -> torch.Tensor:
         """E[relu(|grad phi|_g - diameter)^2] on both batches: an optimal phi moves no point farther
@@ -347,6 +400,8 @@ class Trainer:
         stop = s.iterations if until is None else min(int(until), s.iterations)
         bar = tqdm(total=stop, initial=self.iteration, disable=not progress,
                    desc="train", unit="it", dynamic_ncols=True, mininterval=0.5)
+        if self._compiled is not None and self._first_compiled_call:
+            bar.set_postfix_str("compiling the steps")
         try:
             while self.iteration < stop:
                 acc += self.step(data)
