@@ -64,14 +64,26 @@ def test_functional_steps_equal_the_eager_steps(monkeypatch, m, runs, cond_dim):
     assert float(functional.opt_field.steps[0]) == 4 * 3 and float(functional.opt_phi.steps[0]) == 4
 
 
-def test_compiled_steps_equal_the_eager_steps():
-    """Through torch.compile (inductor, C++ wrapper): stacked conditional runs, as the dynamic filter has."""
+@pytest.fixture(params=[torch.float32, torch.float64], ids=["float32", "float64"])
+def default_dtype(request):
+    old = torch.get_default_dtype()
+    torch.set_default_dtype(request.param)
+    yield request.param
+    torch.set_default_dtype(old)
+
+
+def test_compiled_steps_equal_the_eager_steps(default_dtype):
+    """Through torch.compile (inductor, C++ wrapper): stacked conditional runs, as the dynamic filter has.
+
+    Under float64 too: dynamo once took Adam's 0-d float64 step counters for Python scalars and
+    dropped their increments (NaN from the first step)."""
     m = Circle()
     eager, data = setup(m, runs=2, cond_dim=1)
     fast, _ = setup(m, runs=2, cond_dim=1, compile=True)
     j_eager = torch.stack([eager.step(data) for _ in range(3)])
     j_fast = torch.stack([fast.step(data) for _ in range(3)])
-    assert fast.compiled
+    assert fast.compiled and next(fast.phi.parameters()).dtype == default_dtype
+    assert float(fast.opt_field.steps[0]) == 3 * 3 and float(fast.opt_phi.steps[0]) == 3
     assert torch.allclose(j_fast, j_eager, atol=1e-5, rtol=1e-4)
     assert_same(state(fast), state(eager), atol=1e-5)
 

@@ -104,7 +104,9 @@ class Adam:
         self.eps = float(eps)
         self.exp_avg = [torch.zeros_like(p) for p in self.params]
         self.exp_avg_sq = [torch.zeros_like(p) for p in self.params]
-        self.steps = [torch.zeros((), device=p.device) for p in self.params]
+        # float32 whatever the default dtype: dynamo takes a 0-d float64 tensor for a Python scalar
+        # and drops the compiled step's in-place increment (every bias correction then divides by 0)
+        self.steps = [torch.zeros((), dtype=torch.float32, device=p.device) for p in self.params]
 
     def zero_grad(self) -> None:
         for p in self.params:
