@@ -64,25 +64,25 @@ def test_functional_steps_equal_the_eager_steps(monkeypatch, m, runs, cond_dim):
     assert float(functional.opt_field.steps[0]) == 4 * 3 and float(functional.opt_phi.steps[0]) == 4
 
 
-@pytest.fixture(params=[torch.float32, torch.float64], ids=["float32", "float64"])
-def default_dtype(request):
+@pytest.fixture
+def float64():
     old = torch.get_default_dtype()
-    torch.set_default_dtype(request.param)
-    yield request.param
+    torch.set_default_dtype(torch.float64)
+    yield torch.float64
     torch.set_default_dtype(old)
 
 
-def test_compiled_steps_equal_the_eager_steps(default_dtype):
+def test_compiled_steps_equal_the_eager_steps(float64):
     """Through torch.compile (inductor, C++ wrapper): stacked conditional runs, as the dynamic filter has.
 
-    Under float64 too: dynamo once took Adam's 0-d float64 step counters for Python scalars and
-    dropped their increments (NaN from the first step)."""
+    In float64 (float32 runs through the CLI test below): dynamo once took Adam's 0-d float64 step
+    counters for Python scalars and dropped their increments (NaN from the first step)."""
     m = Circle()
     eager, data = setup(m, runs=2, cond_dim=1)
     fast, _ = setup(m, runs=2, cond_dim=1, compile=True)
     j_eager = torch.stack([eager.step(data) for _ in range(3)])
     j_fast = torch.stack([fast.step(data) for _ in range(3)])
-    assert fast.compiled and next(fast.phi.parameters()).dtype == default_dtype
+    assert fast.compiled and next(fast.phi.parameters()).dtype == float64
     assert float(fast.opt_field.steps[0]) == 3 * 3 and float(fast.opt_phi.steps[0]) == 3
     assert torch.allclose(j_fast, j_eager, atol=1e-5, rtol=1e-4)
     assert_same(state(fast), state(eager), atol=1e-5)
@@ -119,11 +119,18 @@ def test_compile_setting():
         parse_compile({"compile": "yes"})
 
 
-def test_otm_train_compiles_when_asked_and_auto_skips_short_runs(workdir):
-    for setting, expect in (("true", True), ("auto", False)):
-        run_dir = workdir / setting
-        proc = run_otm(["train", *TINY, f"compile={setting}", f"hydra.run.dir={run_dir}"], cwd=workdir)
-        metrics = json.loads((run_dir / "metrics.json").read_text())
-        assert metrics["compiled"] is expect
-        assert ("training steps through torch.compile" in proc.stderr + proc.stdout) is expect
-        assert metrics["final_objective"] is not None and abs(metrics["final_objective"]) < 10
+def test_otm_train_compiled_equals_eager_and_auto_skips_short_runs(workdir):
+    """`otm train compile=true` (float32, the shipped C++-wrapper path) against the default, which
+    leaves a 20-iteration run eager: the same objective and the same maps' metrics."""
+    metrics = {}
+    for setting in ("true", None):
+        run_dir = workdir / str(setting)
+        extra = [f"compile={setting}"] if setting else []
+        proc = run_otm(["train", *TINY, *extra, f"hydra.run.dir={run_dir}"], cwd=workdir)
+        metrics[setting] = json.loads((run_dir / "metrics.json").read_text())
+        assert ("training steps through torch.compile" in proc.stderr + proc.stdout) is (setting == "true")
+    fast, eager = metrics["true"], metrics[None]
+    assert fast["compiled"] is True and eager["compiled"] is False
+    assert fast["final_objective"] == pytest.approx(eager["final_objective"], rel=1e-3, abs=1e-4)
+    for key in ("ed_forward", "ed_backward", "cost_forward", "cost_backward"):
+        assert fast[key] == pytest.approx(eager[key], rel=1e-2, abs=1e-4), key

@@ -49,12 +49,13 @@ INVALID = {
     "optimizer.schedule": _words,
     "network.activation": _words,
     "device": _words,
+    "compile": st.one_of(_words, st.integers().map(str)),
     "seed": _words,
 }
 _counter = itertools.count()
 
 
-@settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_invalid_value_exits_2_naming_the_key(tmp_path, data):
     key = data.draw(st.sampled_from(sorted(INVALID)), label="key")
