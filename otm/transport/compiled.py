@@ -10,15 +10,12 @@ calls through its C++ wrapper (no Python between the kernels). The objective is 
 
 from __future__ import annotations
 
-import logging
 from typing import Callable
 
 import torch
 from torch.func import functional_call, grad_and_value
 
-from otm.transport.objective import inner_objective, pullback
-
-log = logging.getLogger(__name__)
+from otm.transport.objective import inner_objective, phi_loss, phi_step_terms
 
 
 def adam_update(params, grads, exp_avg, exp_avg_sq, steps, lr: torch.Tensor, beta1: float, beta2: float,
@@ -51,13 +48,10 @@ def u_step(manifold, phi, field, phi_params: dict, u_params: dict, adam_state: t
 def phi_step(manifold, phi, field, phi_params: dict, u_params: dict, adam_state: tuple, p, p_cond, q, q_cond,
              lr: torch.Tensor, betas: tuple[float, float], eps: float) -> torch.Tensor:
     """One Adam step of phi, maximising J in phi with U fixed; returns J on the batch per run."""
-    with torch.no_grad():
-        moved = pullback(manifold, _net(field, u_params), q, q_cond)
-        cost = 0.5 * manifold.sq_dist(moved, q).mean(-1)
+    moved, cost = phi_step_terms(manifold, _net(field, u_params), q, q_cond)
 
     def loss(params):
-        f = _net(phi, params)
-        per_run = f(moved, q_cond).mean(-1) - f(p, p_cond).mean(-1)
+        per_run = phi_loss(_net(phi, params), moved, p, p_cond, q_cond)
         return per_run.sum(), per_run
 
     grads, (_, per_run) = grad_and_value(loss, has_aux=True)(phi_params)
@@ -86,8 +80,8 @@ def compiled_steps(device_type: str) -> tuple[Callable, Callable]:
     Shapes are static (each batch shape compiles once); dynamo guards let trainers with other
     networks, manifolds or devices reuse or extend the cache. Past dynamo's recompile limit (8
     problem shapes in one process) the next one fails to compile, and its trainer trains eagerly
-    with a warning (same numbers, eager speed). On the CPU inductor's C++ wrapper removes the Python between
-    kernels, which is most of what is left at this size.
+    with a warning (same numbers, eager speed). On the CPU inductor's C++ wrapper removes the
+    Python between kernels, which is most of what is left at this size.
     """
     if device_type not in _COMPILED:
         options = {"cpp_wrapper": True} if device_type == "cpu" else None

@@ -29,6 +29,18 @@ def inner_objective(manifold: Manifold, phi, field, q, q_cond=None) -> torch.Ten
     return (cost - phi(moved, q_cond)).mean(-1)
 
 
+def phi_step_terms(manifold: Manifold, field, q, q_cond=None) -> tuple[torch.Tensor, torch.Tensor]:
+    """(exp_{z'}(-U(z')), E_Q[c]) with U held fixed: the phi-step's points and J's cost term (per run)."""
+    with torch.no_grad():
+        moved = pullback(manifold, field, q, q_cond)
+        return moved, 0.5 * manifold.sq_dist(moved, q).mean(-1)
+
+
+def phi_loss(phi, moved, p, p_cond=None, q_cond=None) -> torch.Tensor:
+    """E_Q[phi(exp(-U))] - E_P[phi]: J's phi terms negated, which the phi-step minimises (per run)."""
+    return phi(moved, q_cond).mean(-1) - phi(p, p_cond).mean(-1)
+
+
 def dual_objective(manifold: Manifold, phi, field, p, q, p_cond=None, q_cond=None) -> torch.Tensor:
     """The full max-min objective J(phi, U) on one batch (one value per stacked run)."""
     return phi(p, p_cond).mean(-1) + inner_objective(manifold, phi, field, q, q_cond)

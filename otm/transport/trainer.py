@@ -19,7 +19,7 @@ from tqdm.auto import tqdm
 from otm.manifolds import Manifold
 from otm.transport.checkpoint import save_checkpoint
 from otm.transport.compiled import compiled_steps
-from otm.transport.objective import inner_objective, pullback
+from otm.transport.objective import inner_objective, phi_loss, phi_step_terms
 
 log = logging.getLogger(__name__)
 
@@ -302,8 +302,10 @@ class Trainer:
             self._lr.fill_(lr)
         n_q = data.q.shape[1]
         inner_idx = self._indices(n_q, s.inner_steps, s.batch_size)  # one draw for all U-steps
+        self.phi.requires_grad_(False)  # the eager U-steps need no gradient of phi's weights
         for i in range(s.inner_steps):
             self._u_step(*self._batch(data.q, data.q_cond, inner_idx[i]), lr)
+        self.phi.requires_grad_(True)
         # phi sees one batch per outer iteration against U's inner_steps: a larger phi batch
         # lowers the noise of the potential (hence of T = exp(-grad phi)) at little cost
         b = s.phi_batch_size or s.batch_size
@@ -335,12 +337,10 @@ class Trainer:
     def _u_step(self, q, qc, lr: float) -> None:
         if self._compiled is not None and self._call_compiled(0, q, qc) is not None:
             return
-        self.phi.requires_grad_(False)
         loss_u = inner_objective(self.manifold, self.phi, self.field, q, qc).sum()
         self.opt_field.zero_grad()
         loss_u.backward()
         self.opt_field.step(lr)
-        self.phi.requires_grad_(True)
 
     def _phi_step(self, p, pc, q, qc, lr: float) -> torch.Tensor:
         if self._compiled is not None:
@@ -348,10 +348,8 @@ class Trainer:
             if out is not None:
                 return out
         m = self.manifold
-        with torch.no_grad():
-            moved = pullback(m, self.field, q, qc)
-            cost = 0.5 * m.sq_dist(moved, q).mean(-1)
-        loss_phi = self.phi(moved, qc).mean(-1) - self.phi(p, pc).mean(-1)  # maximise J in phi
+        moved, cost = phi_step_terms(m, self.field, q, qc)
+        loss_phi = phi_loss(self.phi, moved, p, pc, qc)  # maximise J in phi
         if self.s.lipschitz_penalty and m.diameter:
             loss_phi = loss_phi + self.s.lipschitz_penalty * self.lipschitz_excess(p, pc, moved, qc)
         self.opt_phi.zero_grad()
