@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
 .DEFAULT_GOAL := help
-.PHONY: help install train filter test bench accuracy filter-accuracy reproduce reproduce-quick clean
+.PHONY: help install train filter test test-fast bench accuracy filter-accuracy reproduce reproduce-quick config-reference clean
 
 help:  ## list the targets
 	@grep -E '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*## "}; {printf "  make %-16s %s\n", $$1, $$2}'
@@ -26,23 +26,29 @@ train: $(STAMP)  ## the default run: OT on the circle, paper case (1), ~2 min on
 filter: $(STAMP)  ## the default filter: heading on the circle from one range reading (ARGS="model=s1_dynamic")
 	$(BIN)/otm filter $(ARGS)
 
-test: $(STAMP)  ## run the test suite
+test: $(STAMP)  ## the whole test suite (what CI runs)
 	$(BIN)/python -m pytest
+
+test-fast: $(STAMP)  ## the edit loop: the suite without the tests marked slow
+	$(BIN)/python -m pytest -m "not slow"
 
 bench: $(STAMP)  ## training-loop speed against a plain eager loop, end-to-end times, scaling (~9 min, compiles included)
 	$(BIN)/python benchmarks/bench.py $(ARGS)
 
-accuracy: $(STAMP)  ## the README's accuracy table: 4 paper transport cases x 3 seeds
-	$(BIN)/python scripts/accuracy.py $(ARGS)
+accuracy: $(STAMP)  ## docs/accuracy.md: 4 paper transport cases x 3 seeds (~10 min)
+	$(BIN)/python scripts/accuracy.py --docs docs/accuracy.md $(ARGS)
 
-filter-accuracy: $(STAMP)  ## the README's filtering table: S1 static x 5 observations, SE(2) and SO(3) x 3 seeds
-	$(BIN)/python scripts/filter_accuracy.py $(ARGS)
+filter-accuracy: $(STAMP)  ## docs/filter-accuracy.md: S1 static x 5 observations, SE(2) and SO(3) x 3 seeds
+	$(BIN)/python scripts/filter_accuracy.py --docs docs/filter-accuracy.md $(ARGS)
 
 reproduce: $(STAMP)  ## every figure of the paper's Sec. IV + RESULTS.md (outputs/reproduce/, docs/results.md)
 	$(BIN)/python scripts/reproduce.py --docs docs $(ARGS)
 
 reproduce-quick: $(STAMP)  ## the same pipeline at tiny sizes (seconds; checks the wiring)
 	$(BIN)/python scripts/reproduce.py --quick $(ARGS)
+
+config-reference: $(STAMP)  ## docs/configuration.md: every key with its default and meaning, from otm/settings.py
+	$(BIN)/python scripts/config_reference.py docs/configuration.md
 
 clean:  ## remove caches (keeps .venv and outputs/)
 	rm -rf .pytest_cache .hypothesis

@@ -40,7 +40,8 @@ sys.path.insert(0, str(ROOT))
 from benchmarks import reference  # noqa: E402
 from otm.manifolds import build_manifold  # noqa: E402
 from otm.networks import Potential, VectorField  # noqa: E402
-from otm.transport.trainer import OptimizerSettings, TrainData, Trainer  # noqa: E402
+from otm.settings import OptimizerSettings
+from otm.transport.trainer import TrainData, Trainer  # noqa: E402
 
 PAPER = dict(batch_size=64, phi_batch_size=64, inner_steps=10, lr=1e-3, lr_final=1e-3, schedule="constant")
 MANIFOLDS = ("s1", "se2", "so3")
@@ -153,7 +154,7 @@ def final_objective(args) -> dict:
     from otm.distributions import build_distribution
 
     m = build_manifold("s1")
-    spec = OmegaConf.to_container(OmegaConf.load(ROOT / "conf" / "distribution" / "s1.yaml"))
+    spec = OmegaConf.to_container(OmegaConf.load(ROOT / "otm" / "conf" / "distribution" / "s1.yaml"))
     src = build_distribution(m, spec["source"], "source")
     tgt = build_distribution(m, spec["target"], "target")
     res = {"problem": "S1 case (1): Gaussians at 0 and pi, 10^4 samples, the paper's recipe",

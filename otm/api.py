@@ -10,71 +10,58 @@
 Points are in the manifold's own representation (S1: angles in [0, 2pi), shape (n,); SE(2):
 (n, 3) rows x, y, theta; SO(3): (n, 3, 3) rotations). Inputs may be numpy arrays or torch
 tensors; numpy input gives numpy output, a tensor gives a tensor on the input's device. The
-defaults of every knob are otm's recipe, read from the shipped configs
-(conf/optimizer/adam.yaml, conf/network/residual.yaml; fit_conditional also conf/filter.yaml's
-optimizer keys). `otm train` builds its networks and trainer with the same function
-(:func:`otm.transport.run.build_trainer`).
+defaults of every knob are otm's recipe, the same dataclasses `otm train` and `otm filter` start
+from (:mod:`otm.settings`): fit_transport takes TrainConfig's optimizer and network defaults,
+fit_conditional FilterConfig's.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, replace
+from dataclasses import asdict, fields, replace
 from typing import Any
 
 import numpy as np
 import torch
 
-from otm.cli import CONF_DIR
-from otm.config import ConfigError, NetworkSettings, parse_compile, parse_device, parse_network, parse_optimizer
 from otm.filtering.conditional import ConditionalMap
 from otm.manifolds import Manifold
+from otm.settings import (ConfigError, FilterConfig, NetworkSettings, OptimizerSettings, RunSettings, TrainConfig,
+                          require, resolve_device)
 from otm.transport.compiled import resolve_compile
+from otm.transport.experiment import build_trainer
 from otm.transport.maps import TransportMap
-from otm.transport.run import build_trainer
-from otm.transport.trainer import OptimizerSettings, TrainData
+from otm.transport.trainer import TrainData
 
 __all__ = ["fit_transport", "fit_conditional", "TransportFit", "ConditionalFit", "default_settings"]
 
 #: keyword arguments that are network settings (the rest are optimizer settings)
-_NETWORK_KEYS = {f for f in NetworkSettings.__dataclass_fields__}
-_OPTIMIZER_KEYS = {f for f in OptimizerSettings.__dataclass_fields__} - {"name"}
+_NETWORK_KEYS = {f.name for f in fields(NetworkSettings)}
+_OPTIMIZER_KEYS = {f.name for f in fields(OptimizerSettings)} - {"name"}
 
 
-def _load(relative: str) -> dict:
-    from omegaconf import OmegaConf
-
-    path = CONF_DIR / relative
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: otm's shipped configs are not here (install otm with "
-                                f"`pip install -e .` from the repository)")
-    return OmegaConf.to_container(OmegaConf.load(path), resolve=False)
-
-
-def default_settings(conditional: bool = False) -> tuple[dict, dict]:
-    """(optimizer, network) defaults as plain dicts, from conf/optimizer/adam.yaml and
-    conf/network/residual.yaml; ``conditional`` adds conf/filter.yaml's literal optimizer keys
-    (the filter's phi-step batch), as `otm filter` composes them."""
-    opt, net = _load("optimizer/adam.yaml"), _load("network/residual.yaml")
-    if conditional:
-        extra = _load("filter.yaml").get("optimizer") or {}
-        opt.update({k: v for k, v in extra.items() if not (isinstance(v, str) and "${" in v)})
-    return opt, net
+def default_settings(conditional: bool = False) -> tuple[OptimizerSettings, NetworkSettings]:
+    """(optimizer, network) defaults: `otm train`'s, or with ``conditional`` `otm filter`'s."""
+    cfg = FilterConfig() if conditional else TrainConfig()
+    return cfg.optimizer, cfg.network
 
 
 def _settings(conditional: bool, n: int, options: dict[str, Any]) -> tuple[OptimizerSettings, NetworkSettings]:
     opt, net = default_settings(conditional)
+    opt_kw, net_kw = {}, {}
     for key, value in options.items():
         if value is None:
             continue
         if key in _NETWORK_KEYS:
-            net[key] = value
+            net_kw[key] = value
         elif key in _OPTIMIZER_KEYS:
-            opt[key] = list(value) if key == "betas" else value
+            opt_kw[key] = tuple(value) if key == "betas" else value
         else:
             allowed = ", ".join(sorted(_NETWORK_KEYS | _OPTIMIZER_KEYS | {"seed", "device", "threads", "progress"}))
             raise TypeError(f"unknown keyword argument {key!r}; allowed: {allowed}")
-    settings, network = parse_optimizer(opt, prefix=""), parse_network(net, prefix="")
-    if not conditional and "phi_batch_size" not in options:
+    settings, network = replace(opt, **opt_kw), replace(net, **net_kw)
+    settings.check(prefix="")
+    network.check(prefix="")
+    if not conditional and "phi_batch_size" not in opt_kw:
         # the recipe's phi batch (1024) is for 10^5 samples; a smaller sample set caps it
         settings = replace(settings, phi_batch_size=min(settings.phi_batch_size, n))
     for key in ("batch_size", "phi_batch_size"):
@@ -182,17 +169,18 @@ class ConditionalFit(_Fit):
 
 
 def _threads(threads: int | None) -> int:
-    """torch CPU threads for training: None takes conf/train.yaml's ``threads``; 0 keeps torch's."""
-    value = _load("train.yaml").get("threads", 0) if threads is None else threads
-    if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-        raise ConfigError(f"threads={value!r}: must be an integer >= 0 (0: torch's default)")
+    """torch CPU threads for training: None takes the run default (``threads``); 0 keeps torch's."""
+    value = RunSettings().threads if threads is None else threads
+    require(isinstance(value, int) and not isinstance(value, bool) and value >= 0, "threads", value,
+            "must be an integer >= 0 (0: torch's default)")
     return value
 
 
 def _compile(value: bool | str | None, iterations: int) -> bool:
-    """torch.compile the training steps? None takes conf/train.yaml's ``compile`` (auto)."""
-    value = _load("train.yaml").get("compile", False) if value is None else value
-    return resolve_compile(parse_compile({"compile": value}), iterations)
+    """torch.compile the training steps? None takes the run default (``compile``: auto)."""
+    value = RunSettings().compile if value is None else value
+    require(isinstance(value, bool) or value == "auto", "compile", value, "allowed: True, False, 'auto'")
+    return resolve_compile(value, iterations)
 
 
 def _fit(manifold: Manifold, data: TrainData, cond, settings, network, seed: int, device: str, progress: bool,
@@ -220,12 +208,12 @@ def fit_transport(manifold: Manifold, source, target, *, iterations: int | None 
     """Learn the OT map from the distribution of ``source`` samples (P) to that of ``target`` (Q).
 
     Solves the max-min problem (eq. max-min-OT) over a potential phi and a vector field U with
-    otm's recipe; None keeps a knob's shipped default. ``options``: any other key of
-    conf/optimizer/*.yaml or conf/network/*.yaml (``phi_batch_size``, ``inner_steps``,
+    otm's recipe; None keeps a knob's default. ``options``: any other field of
+    :class:`otm.settings.OptimizerSettings` or :class:`otm.settings.NetworkSettings` (``phi_batch_size``, ``inner_steps``,
     ``lr_final``, ``schedule``, ``ema_decay``, ``activation``, ``input_gain``, ...). The phi batch
     defaults to min(1024, number of samples). ``device``: cpu, cuda or auto. ``threads``: torch CPU
-    threads while training (None: conf/train.yaml's, 1; 0: leave torch's setting), restored afterwards.
-    ``compile``: torch.compile the training steps, True, False or "auto" (None: conf/train.yaml's,
+    threads while training (None: the run default, 1; 0: leave torch's setting), restored afterwards.
+    ``compile``: torch.compile the training steps, True, False or "auto" (None: the run default,
     auto: from 2000 iterations, where the 20-30 s first compile is won back).
     """
     p = _points(manifold, source, "source")
@@ -233,7 +221,7 @@ def fit_transport(manifold: Manifold, source, target, *, iterations: int | None 
     n = min(p.shape[0], q.shape[0])
     settings, network = _settings(False, n, dict(options, iterations=iterations, batch_size=batch_size,
                                                  lr=lr, width=width, blocks=blocks))
-    trainer = _fit(manifold, TrainData(p=p, q=q), None, settings, network, int(seed), parse_device(device),
+    trainer = _fit(manifold, TrainData(p=p, q=q), None, settings, network, int(seed), resolve_device(device),
                    progress, _threads(threads), _compile(compile, settings.iterations))
     return TransportFit(manifold, trainer, settings, network)
 
@@ -252,6 +240,6 @@ def fit_conditional(manifold: Manifold, x_samples, y_samples, *, iterations: int
                                                          lr=lr, width=width, blocks=blocks))
     perm = torch.randperm(x.shape[0], generator=torch.Generator().manual_seed(int(seed)))
     data = TrainData(p=x, q=x, p_cond=y, q_cond=y[perm])
-    trainer = _fit(manifold, data, y, settings, network, int(seed), parse_device(device), progress,
+    trainer = _fit(manifold, data, y, settings, network, int(seed), resolve_device(device), progress,
                    _threads(threads), _compile(compile, settings.iterations))
     return ConditionalFit(manifold, trainer, settings, network)

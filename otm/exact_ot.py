@@ -14,6 +14,9 @@
   of the step quantile, no merge or sort per evaluation) and minimised by Brent's method.
 * :func:`discrete_ot_cost`: the exact LP (POT ``emd2``) between uniform empirical
   measures on any manifold, on a subsample when the sets are large.
+* :func:`exact_transport`: the fast exact solver of a manifold class, from
+  :data:`EXACT_SOLVERS` (looked up through the class MRO, so subclasses inherit it;
+  the circle's is :func:`circle_ot`), or None where the class has none.
 """
 
 from __future__ import annotations
@@ -27,6 +30,9 @@ import numpy as np
 import ot
 import torch
 from scipy.optimize import minimize_scalar
+
+from otm.manifolds import Circle, Manifold
+from otm.manifolds.lookup import for_manifold, registrar
 
 log = logging.getLogger(__name__)
 
@@ -222,3 +228,46 @@ def discrete_ot_cost(manifold, x: torch.Tensor, y: torch.Tensor, max_n: int = 30
         msg = info.get("warning") or "; ".join(str(w.message) for w in caught)
         log.warning("discrete_ot_cost: POT emd2 on %d x %d may be inexact: %s", n, m, msg)
     return float(value)
+
+
+# ---- per-manifold fast exact solvers ---------------------------------------------------
+
+#: ``(cost, map_fn)``: the optimal cost and the optimal map on source points (torch in, torch out)
+ExactResult = tuple[float, Callable[[torch.Tensor], torch.Tensor]]
+#: ``solver(manifold, source, target) -> ExactResult`` for uniform empirical measures
+ExactSolver = Callable[[Manifold, torch.Tensor, torch.Tensor], ExactResult]
+
+#: manifold class -> fast exact OT solver; register with :func:`register_exact_solver`
+EXACT_SOLVERS: dict[type[Manifold], ExactSolver] = {}
+
+
+#: ``@register_exact_solver(cls)``: use ``fn(manifold, source, target)`` for ``cls`` and its subclasses
+register_exact_solver = registrar(EXACT_SOLVERS)
+
+
+def exact_solver(manifold) -> ExactSolver | None:
+    """The registered exact solver of the manifold's class (nearest in its MRO), or None."""
+    return for_manifold(EXACT_SOLVERS, manifold)
+
+
+def exact_transport(manifold, source: torch.Tensor, target: torch.Tensor) -> ExactResult | None:
+    """Exact OT between large samples where the manifold's class has a fast solver.
+
+    Returns ``(cost, map_fn)`` with ``map_fn`` the optimal map on source points, or None
+    where no exact solver is registered (then the caller falls back to
+    :func:`discrete_ot_cost` on a subsample).
+    """
+    solver = exact_solver(manifold)
+    return None if solver is None else solver(manifold, source, target)
+
+
+@register_exact_solver(Circle)
+def _circle_exact_transport(manifold: Circle, source: torch.Tensor, target: torch.Tensor) -> ExactResult:
+    cost, map_fn = circle_ot(source.detach().cpu().double().numpy(),
+                             target.detach().cpu().double().numpy())
+
+    def apply(z: torch.Tensor) -> torch.Tensor:
+        out = map_fn(z.detach().cpu().double().numpy())
+        return torch.as_tensor(np.asarray(out), dtype=z.dtype, device=z.device)
+
+    return cost, apply

@@ -1,14 +1,60 @@
 """Sample-based metrics: energy distance, its noise floor, transport cost, map error.
 
 All pairwise sums are tiled (no n x n matrix is ever held) and accumulated in float64,
-on the device of the inputs.
+on the device of the inputs. A manifold class with a closed-form chordal pair sum has an
+entry in :data:`FAST_PAIR_SUMS` (looked up through the class MRO, so subclasses inherit
+it); every other manifold uses the tiled sum on ``manifold.embed``.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Callable
 
 import torch
+
+from otm.manifolds import Circle, Manifold
+from otm.manifolds.lookup import for_manifold, registrar
+
+#: ``pair_sum(manifold, a, b) -> sum_ij |embed(a_i) - embed(b_j)|`` (a float, in float64)
+PairSum = Callable[[Manifold, torch.Tensor, torch.Tensor], float]
+
+#: manifold class -> closed-form chordal pair sum; register with :func:`register_pair_sum`
+FAST_PAIR_SUMS: dict[type[Manifold], PairSum] = {}
+
+
+#: ``@register_pair_sum(cls)``: use ``fn(manifold, a, b)`` for ``cls`` and its subclasses
+register_pair_sum = registrar(FAST_PAIR_SUMS)
+
+
+def fast_pair_sum(manifold) -> PairSum | None:
+    """The registered closed-form pair sum of the manifold's class (nearest in its MRO), or None."""
+    return for_manifold(FAST_PAIR_SUMS, manifold)
+
+
+def circle_chordal_pair_sum(a: torch.Tensor, b: torch.Tensor) -> float:
+    """sum_ij |e^{i a_i} - e^{i b_j}| = sum_ij 2 |sin((a_i - b_j) / 2)| in O((n + m) log m).
+
+    For angles in [0, 2pi) with a >= b, sin((a - b)/2) >= 0 equals Im(e^{ia/2} e^{-ib/2}),
+    so with b sorted each a_i needs only prefix sums of e^{-ib/2} and e^{ib/2}.
+    """
+    a = torch.remainder(a.double(), 2 * math.pi)
+    b = torch.remainder(b.double(), 2 * math.pi).sort().values
+    k = torch.searchsorted(b, a, right=True)  # number of b_j <= a_i
+    zero = torch.zeros(1, dtype=torch.float64, device=b.device)
+    cb, sb = torch.cos(0.5 * b), torch.sin(0.5 * b)
+    pc, ps = torch.cat([zero, cb.cumsum(0)]), torch.cat([zero, sb.cumsum(0)])
+    ca, sa = torch.cos(0.5 * a), torch.sin(0.5 * a)
+    # b_j <= a_i: Im(e^{ia/2} sum e^{-ib/2}) = sa * sum cb - ca * sum sb
+    below = sa * pc[k] - ca * ps[k]
+    # b_j > a_i: Im(e^{ib/2} e^{-ia/2}) summed = ca * sum sb - sa * sum cb over the rest
+    above = ca * (ps[-1] - ps[k]) - sa * (pc[-1] - pc[k])
+    return float(2.0 * (below + above).sum())
+
+
+@register_pair_sum(Circle)
+def _circle_pair_sum(manifold: Circle, a: torch.Tensor, b: torch.Tensor) -> float:
+    return circle_chordal_pair_sum(a, b)
 
 
 # at most this many pairwise distances per tile (32 MiB of float64)
@@ -35,16 +81,16 @@ def energy_distance(manifold, x: torch.Tensor, y: torch.Tensor, chunk: int = 204
     """V-statistic energy distance 2 E|X-Y| - E|X-X'| - E|Y-Y'| on the embedded points.
 
     |.| is the Euclidean (chordal) distance between ``manifold.embed`` of the points,
-    which makes this a metric between distributions. A manifold with a closed form
-    (``chordal_pair_sum``, e.g. the circle's O(n log n) one) replaces the O(n^2) tiled sums.
+    which makes this a metric between distributions. A manifold class with a closed form
+    in :data:`FAST_PAIR_SUMS` (e.g. the circle's O(n log n) one) replaces the O(n^2) tiled sums.
     """
     n, m = x.shape[0], y.shape[0]
     if n == 0 or m == 0:
         raise ValueError(f"energy_distance needs non-empty samples, got {n} and {m} points")
     with torch.no_grad():
-        fast = manifold.chordal_pair_sum(x, y)
+        fast = fast_pair_sum(manifold)
         if fast is not None:
-            sxy, sxx, syy = fast, manifold.chordal_pair_sum(x, x), manifold.chordal_pair_sum(y, y)
+            sxy, sxx, syy = fast(manifold, x, y), fast(manifold, x, x), fast(manifold, y, y)
         else:
             ex = manifold.embed(x.double()).reshape(n, -1)
             ey = manifold.embed(y.double()).reshape(m, -1)
@@ -68,11 +114,13 @@ def noise_floor(manifold, sample: Callable[[int], torch.Tensor], n: int, repeats
     if n < 2:
         raise ValueError(f"noise_floor needs n >= 2, got {n}")
     mean_pair = 0.0
+    fast = fast_pair_sum(manifold)
     with torch.no_grad():
         for _ in range(repeats):
             x = sample(n)
-            total = manifold.chordal_pair_sum(x, x)
-            if total is None:
+            if fast is not None:
+                total = fast(manifold, x, x)
+            else:
                 e = manifold.embed(x).reshape(n, -1).double()
                 total = _pair_sum(e, e, 2048, same=True)
             mean_pair += total / (n * (n - 1)) / repeats  # the diagonal pairs are zero

@@ -14,7 +14,7 @@ import sys
 import time
 from pathlib import Path
 
-from seed_tables import cell, run_jobs, tabulate, write_table
+from seed_tables import cell, run_jobs, tabulate, write_docs_page, write_table
 
 CASES = {
     "S1 Gaussians (1)": ["manifold=s1"],
@@ -24,6 +24,14 @@ CASES = {
 }
 KEYS = ["ed_forward_ratio", "ed_backward_ratio", "cost_forward_ratio", "cost_backward_ratio",
         "map_rms_forward", "map_rms_backward", "train_wall_time_s"]
+
+
+#: the page `--docs` writes
+DOCS_TITLE = "Transport accuracy: the paper's four cases"
+DOCS_INTRO = (
+    'Energy distance of the pushed samples to fresh target samples over its noise floor (1: as good '
+    'as a second sample of the target), transport cost over the exact OT cost, and on S1 the RMS '
+    'error of the maps against the exact ones; median (min-max) over seeds, shipped defaults. ')
 
 
 def run_one(case: str, seed: int, extra: list[str], root: Path) -> dict:
@@ -48,8 +56,10 @@ def main() -> None:
     ap.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES), metavar="CASE")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--docs", type=Path, default=None, help="also write the table as a dated page there")
     ap.add_argument("overrides", nargs="*", help="extra otm train overrides, after --")
     a = ap.parse_args()
+    t0 = time.perf_counter()
     root = a.out or Path("outputs/accuracy") / time.strftime("%Y-%m-%d_%H-%M-%S")
     root.mkdir(parents=True, exist_ok=True)
     jobs = [(c, s) for c in a.cases for s in a.seeds]
@@ -65,7 +75,10 @@ def main() -> None:
                 f"{st['train_wall_time_s'][0]:.0f} |")
 
     rows, table = tabulate(a.cases, results, KEYS, len(header), row)
-    print(write_table(root, "accuracy", header, rows, a.seeds, {"table": table, "runs": results}))
+    md = write_table(root, "accuracy", header, rows, a.seeds, {"table": table, "runs": results})
+    print(md)
+    if a.docs:
+        write_docs_page(a.docs, DOCS_TITLE, DOCS_INTRO, md, "make accuracy", time.perf_counter() - t0)
 
 
 if __name__ == "__main__":

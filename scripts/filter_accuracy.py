@@ -17,7 +17,7 @@ import sys
 import time
 from pathlib import Path
 
-from seed_tables import cell, run_jobs, tabulate, write_table
+from seed_tables import cell, run_jobs, tabulate, write_docs_page, write_table
 
 CASES = {"S1 static": ["model=s1_static", "model.y=null"],
          "SE(2) static": ["model=se2_static", "model.y=null"],
@@ -31,6 +31,15 @@ def _mode_gap(m: dict) -> float | None:
     if not mm:
         return None
     return max(abs(a - b) for a, b in zip(mm["ot"], mm["exact"]))
+
+
+#: the page `--docs` writes
+DOCS_TITLE = 'Filtering accuracy: the static examples'
+DOCS_INTRO = (
+    "Energy distance of each filter's particles to exact posterior draws over its noise floor, the "
+    'largest gap between the OT and the exact mode masses, and the final over the best monitored '
+    'energy distance (training stability); median (min-max) over seeds, shipped defaults. S1 static '
+    'draws its true heading per seed (five observations). ')
 
 
 def run_one(case: str, seed: int, extra: list[str], root: Path) -> dict:
@@ -58,8 +67,10 @@ def main() -> None:
     ap.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES), metavar="CASE")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--docs", type=Path, default=None, help="also write the table as a dated page there")
     ap.add_argument("overrides", nargs="*", help="extra otm filter overrides, after --")
     a = ap.parse_args()
+    t0 = time.perf_counter()
     root = a.out or Path("outputs/filter-accuracy") / time.strftime("%Y-%m-%d_%H-%M-%S")
     root.mkdir(parents=True, exist_ok=True)
     seeds = {c: a.seeds or DEFAULT_SEEDS[c] for c in a.cases}
@@ -75,7 +86,10 @@ def main() -> None:
                 f"{cell(st['mode_gap'], 3)} | {cell(st['ed_final_over_best'])} | {st['train_wall_time_s'][0]:.0f} |")
 
     rows, table = tabulate(a.cases, results, keys, len(header), row)
-    print(write_table(root, "filter_accuracy", header, rows, seeds, {"table": table, "runs": results}))
+    md = write_table(root, "filter_accuracy", header, rows, seeds, {"table": table, "runs": results})
+    print(md)
+    if a.docs:
+        write_docs_page(a.docs, DOCS_TITLE, DOCS_INTRO, md, "make filter-accuracy", time.perf_counter() - t0)
 
 
 if __name__ == "__main__":

@@ -21,10 +21,10 @@ from pathlib import Path
 
 QUICK_TRAIN = ["optimizer.iterations=20", "optimizer.log_every=5", "data.n_train=256", "optimizer.phi_batch_size=128",
                "eval.n=200", "eval.n_exact=200", "eval.n_reference=2000", "eval.repeats=2", "eval.trajectory_steps=5"]
-QUICK_STATIC = ["model.iterations=20", "optimizer.log_every=5", "model.n=200", "model.n_train=256",
+QUICK_STATIC = ["optimizer.iterations=20", "optimizer.log_every=5", "filter.particles=200", "data.n_train=256",
                 "eval.repeats=2", "eval.every=10"]
-QUICK_DYNAMIC = ["model.steps=2", "model.simulations=2", "model.n=128", "model.iterations_first=20",
-                 "model.iterations=5", "optimizer.log_every=5"]
+QUICK_DYNAMIC = ["filter.steps=2", "filter.simulations=2", "filter.particles=128", "filter.iterations_first=20",
+                 "optimizer.iterations=5", "optimizer.log_every=5"]
 
 
 @dataclass
@@ -64,7 +64,7 @@ FIGURES = [
            "the observed distance.", QUICK_STATIC + ["model.exact.nx=40", "model.exact.ntheta=90"]),
     Figure("fig_fpf_so3", "Fig. OT-FPF-SO(3)", "filter", "paper_filter_so3_static", ["posterior.png"],
            "Filtering on SO(3): histograms of three components of R; dashed, the two rotations consistent with "
-           "the measurement.", QUICK_STATIC + ["model.exact.n=5000", "model.n_train=256"]),
+           "the measurement.", QUICK_STATIC + ["model.exact.n=5000", "data.n_train=256"]),
 ]
 
 _print_lock = threading.Lock()
@@ -119,7 +119,7 @@ def numbers_rows(r: dict) -> list[str]:
         rows = []
         for name, v in m["setups"].items():
             a = v["mse_time_avg"]
-            rows.append(f"| {fig.paper} | time-avg MSE, {name} (u_filter={v['u_filter']:g}): EnKF / SIR / OT | "
+            rows.append(f"| {fig.paper} | time-avg MSE, {name} (u_assumed={v['u_assumed']:g}): EnKF / SIR / OT | "
                         f"{a['enkf']:.4f} / {a['sir']:.4f} / {a['ot']:.4f} | OT / SIR = {_f(v['ot_over_sir'])} "
                         f"over {m['simulations']} simulations |")
         return rows

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
 import statistics
+import subprocess
+import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Callable
@@ -54,3 +57,16 @@ def write_table(root: Path, stem: str, header: list[str], rows: list[str], seeds
     (root / f"{stem}.md").write_text(md)
     (root / f"{stem}.json").write_text(json.dumps(payload, indent=2))
     return md
+
+
+def write_docs_page(path: Path, title: str, intro: str, table_md: str, command: str, wall_s: float) -> None:
+    """A dated page for docs/: the table, with the command, commit and machine that produced it."""
+    def git(*args: str) -> str:
+        return subprocess.run(["git", *args], capture_output=True, text=True).stdout.strip()
+
+    commit = git("rev-parse", "--short", "HEAD") or "unknown"
+    dirty = " (with uncommitted changes)" if git("status", "--porcelain", "--untracked-files=no") else ""
+    page = [f"# {title}", "", intro, "",
+            f"Written by `{command}` on {time.strftime('%Y-%m-%d %H:%M')}, commit {commit}{dirty}, "
+            f"{os.cpu_count()} CPU cores, {wall_s / 60:.1f} min wall.", "", table_md]
+    path.write_text("\n".join(page))

@@ -34,7 +34,11 @@ def run_until_checkpoint_then_sigterm(args: list[str], run_dir: Path, cwd: Path)
     proc = subprocess.Popen([*otm_cmd(), *args, f"hydra.run.dir={run_dir}"], cwd=cwd,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
-    while not (run_dir / "checkpoint.pt").exists() and time.time() < deadline:
+    while not (run_dir / "checkpoint.pt").exists():
+        if proc.poll() is not None or time.time() > deadline:
+            proc.kill()
+            _, err = proc.communicate(timeout=60)
+            raise AssertionError(f"no checkpoint.pt in {run_dir} before the run ended or 120 s passed:\n{err[-2000:]}")
         time.sleep(0.05)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=120)
@@ -44,3 +48,25 @@ def run_until_checkpoint_then_sigterm(args: list[str], run_dir: Path, cwd: Path)
 @pytest.fixture
 def workdir(tmp_path: Path) -> Path:
     return tmp_path
+
+
+@pytest.fixture(autouse=True)
+def _restore_process_state():
+    """Every test leaves torch's default dtype and thread count, and sys.argv, as it found them
+    (in-process CLI runs set the threads and argv; some tests switch to float64)."""
+    import torch
+
+    dtype, threads, argv = torch.get_default_dtype(), torch.get_num_threads(), list(sys.argv)
+    yield
+    torch.set_default_dtype(dtype)
+    torch.set_num_threads(threads)
+    sys.argv[:] = argv
+
+
+@pytest.fixture
+def float64():
+    """Run the test in float64 (the fixture above restores the users' float32 afterwards)."""
+    import torch
+
+    torch.set_default_dtype(torch.float64)
+    yield

@@ -7,9 +7,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from conftest import TINY
 
 ROOT = Path(__file__).resolve().parents[1]
+
+pytestmark = pytest.mark.slow  # end-to-end runs (subprocesses); `make test-fast` skips them
 
 
 def _run(script: str, args: list[str], cwd: Path) -> subprocess.CompletedProcess:
@@ -34,7 +38,7 @@ def test_accuracy_table(tmp_path):
 def test_filter_accuracy_table(tmp_path):
     out = tmp_path / "facc"
     _run("filter_accuracy.py", ["--cases", "S1 static", "--seeds", "0", "--out", str(out), "--",
-                                "model.iterations=20", "model.n=200", "model.n_train=256", "eval.repeats=2",
+                                "optimizer.iterations=20", "filter.particles=200", "data.n_train=256", "eval.repeats=2",
                                 "model.exact.n_grid=500"], tmp_path)
     md = (out / "filter_accuracy.md").read_text()
     assert md.count("| S1 static |") == 1 and "failed" not in md

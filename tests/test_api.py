@@ -3,16 +3,16 @@
 from __future__ import annotations
 
 import re
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-from omegaconf import OmegaConf
-
 import otm
 from otm import fit_conditional, fit_transport, manifolds
 from otm.api import default_settings
+from otm.settings import FilterConfig, TrainConfig
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -24,6 +24,7 @@ def readme_example() -> str:
     return code
 
 
+@pytest.mark.slow
 def test_readme_example_runs_as_written():
     from scipy.spatial.transform import Rotation
 
@@ -60,21 +61,21 @@ def test_numpy_in_numpy_out_tensor_in_tensor_out():
     assert m.history["iteration"][-1] == 5
 
 
-def test_defaults_are_the_shipped_configs_and_seeds_reproduce():
-    opt = OmegaConf.load(ROOT / "conf" / "optimizer" / "adam.yaml")
-    net = OmegaConf.load(ROOT / "conf" / "network" / "residual.yaml")
-    assert default_settings() == (OmegaConf.to_container(opt), OmegaConf.to_container(net))
+def test_defaults_are_the_commands_defaults_and_seeds_reproduce():
+    """The API starts from the dataclasses `otm train` / `otm filter` compose their configs on."""
+    opt, net = TrainConfig().optimizer, TrainConfig().network
+    assert default_settings() == (opt, net)
     p, q = _circle_samples()
     a = fit_transport(manifolds.Circle(), p, q, iterations=3, progress=False, seed=4)
     b = fit_transport(manifolds.Circle(), p, q, iterations=3, progress=False, seed=4)
     cfg = a.config()
-    for key in ("lr", "lr_final", "schedule", "inner_steps", "batch_size"):
-        assert cfg["optimizer"][key] == (tuple(opt[key]) if key == "betas" else opt[key]), key
+    for key in ("lr", "lr_final", "schedule", "inner_steps", "batch_size", "betas"):
+        assert cfg["optimizer"][key] == getattr(opt, key), key
     assert cfg["optimizer"]["phi_batch_size"] == min(opt.phi_batch_size, 300)  # capped at the sample count
-    assert cfg["network"] == {k: net[k] for k in cfg["network"]}
+    assert cfg["network"] == asdict(net)
     np.testing.assert_array_equal(a.forward(p), b.forward(p))
     c = fit_conditional(manifolds.Circle(), p, np.cos(p), iterations=3, progress=False)
-    assert c.config()["optimizer"]["phi_batch_size"] == OmegaConf.load(ROOT / "conf" / "filter.yaml").optimizer.phi_batch_size
+    assert c.config()["optimizer"]["phi_batch_size"] == FilterConfig().optimizer.phi_batch_size == 0
 
 
 def test_keyword_settings_and_threads_are_restored():
@@ -85,7 +86,10 @@ def test_keyword_settings_and_threads_are_restored():
     assert torch.get_num_threads() == before
     assert m.config()["optimizer"]["lr"] == 3e-4 and m.config()["optimizer"]["inner_steps"] == 2
     assert m.config()["network"]["width"] == 8 and m.config()["network"]["activation"] == "tanh"
-    assert m.phi.body is not None
+    # the networks were built with those keywords: width-8 layers, one residual block, tanh
+    widths = {d for w in m.phi.parameters() for d in w.shape[-2:]}
+    assert 8 in widths and 32 not in widths
+    assert m.phi.body.act is torch.tanh and m.field.body.act is torch.tanh and m.phi.body.blocks == 1
 
 
 @pytest.mark.parametrize("kwargs, error, match", [

@@ -6,7 +6,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
+
+pytestmark = pytest.mark.slow  # end-to-end runs (subprocesses); `make test-fast` skips them
 
 
 def test_bench_quick_writes_its_tables(tmp_path):

@@ -24,11 +24,16 @@ def test_top_level_help_lists_groups(workdir):
 
 def test_train_help_and_cfg_job(workdir):
     out = run_otm(["train", "--help"], workdir).stdout
-    assert "== Configuration groups ==" in out and "distribution: " in out and "s1_mixture" in out
+    assert "config groups" in out and "distribution" in out and "s1_mixture" in out
+    # every key with its default and meaning, from otm/settings.py
+    for line in ["optimizer.iterations=8000", "data.n_train=100000", "eval.every=0", "network.input_gain=5.0"]:
+        assert line in out, line
+    assert "model " not in out  # the filter's groups are not train's
     cfg = run_otm(["train", "--cfg", "job", "manifold=so3"], workdir).stdout
     assert "name: so3" in cfg and "kind: loop" in cfg
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("manifold", ["s1", "se2", "so3"])
 def test_train_writes_every_output(workdir, manifold):
     run_dir = workdir / "run"
@@ -58,6 +63,7 @@ def test_default_run_dir_is_timestamped(workdir):
     assert (dirs[0] / "metrics.json").is_file()
 
 
+@pytest.mark.slow
 def test_seed_makes_runs_reproducible(workdir):
     a, b, c = workdir / "a", workdir / "b", workdir / "c"
     for d, seed in [(a, 3), (b, 3), (c, 4)]:
@@ -67,6 +73,7 @@ def test_seed_makes_runs_reproducible(workdir):
     assert not np.array_equal(sa["forward"], sc["forward"])
 
 
+@pytest.mark.slow
 def test_sweep_runs_each_job(workdir):
     run_otm(["train", "-m", *TINY, "seed=0,1", "hydra.sweep.dir=sweep"], workdir)
     for job in ("0", "1"):
@@ -78,6 +85,7 @@ def _networks(path: Path):
     return {k: v for net in ("phi", "field") for k, v in ((f"{net}.{n}", t) for n, t in state[net].items())}
 
 
+@pytest.mark.slow
 def test_sigterm_then_resume_equals_uninterrupted_run(workdir):
     args = [*TINY, "optimizer.iterations=400", "checkpoint_every=10", "optimizer.log_every=10"]
     full = workdir / "full"
@@ -95,6 +103,7 @@ def test_sigterm_then_resume_equals_uninterrupted_run(workdir):
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
 
+@pytest.mark.slow
 def test_s1_case_1_splits_mass_both_ways(workdir):
     """The paper's point: half of P moves clockwise, half counter-clockwise (not a rotation by pi)."""
     run_dir = workdir / "split"
@@ -113,7 +122,14 @@ def test_bad_value_fails_with_one_line(workdir):
     assert proc.returncode == 2
     assert "optimizer.lr" in proc.stderr and "Traceback" not in proc.stderr
     proc = run_otm(["train", "manifold=s1", "distribution=so3"], workdir, check=False)
-    assert proc.returncode == 2 and "distribution.manifold" in proc.stderr
+    (line,) = [ln for ln in proc.stderr.splitlines() if ln.startswith("otm: error:")]
+    assert proc.returncode == 2 and "distribution.source" in line and "for this manifold" in line
+    proc = run_otm(["train", "optimizer.lrr=1"], workdir, check=False)
+    (line,) = [ln for ln in proc.stderr.splitlines() if ln.startswith("otm: error:")]
+    assert proc.returncode == 2 and "optimizer.lrr" in line and "Traceback" not in proc.stderr
+    proc = run_otm(["train", "manifold=s2"], workdir, check=False)
+    (line,) = [ln for ln in proc.stderr.splitlines() if ln.startswith("otm: error:")]
+    assert proc.returncode == 2 and "manifold/s2" in line and "so3" in line
 
 
 def test_new_run_never_writes_into_an_existing_run_folder(workdir):
@@ -152,6 +168,7 @@ def _one_error_line(proc) -> str:
     return lines[0]
 
 
+@pytest.mark.slow
 def test_resume_refuses_checkpoint_of_another_network_shape(workdir):
     run_dir = workdir / "run"
     run_otm(["train", *TINY, f"hydra.run.dir={run_dir}"], workdir)
@@ -162,6 +179,7 @@ def test_resume_refuses_checkpoint_of_another_network_shape(workdir):
     assert (run_dir / "checkpoint.pt").read_bytes() == before
 
 
+@pytest.mark.slow
 def test_resume_refuses_code_payload_and_corrupt_checkpoint(workdir):
     import pickle
 

@@ -1,8 +1,10 @@
-"""The compiled training steps (otm/transport/compiled.py) compute what the eager trainer computes.
+"""One training step (otm/transport/compiled.py), run eagerly and through torch.compile: the same numbers.
 
-Same seed, same batches: the functional steps (torch.func, in-place Adam) give the eager
-autograd steps' parameters, Adam state and objective, run as plain Python and through
-torch.compile; a compile that fails leaves an eager trainer. (Speed: `make bench`.)
+Same seed, same batches: the trainer's eager steps (the step functions called as plain Python)
+and its compiled ones (torch.compile around the very same functions) give the same parameters,
+Adam state, weight averages and objective, up to float rounding, also with the Lipschitz penalty
+(a gradient of a gradient) in the phi-step; a compile that fails leaves an eager trainer.
+(Speed: `make bench`.)
 """
 
 import json
@@ -11,20 +13,23 @@ import logging
 import pytest
 import torch
 
-from otm.config import ConfigError, parse_compile
 from otm.manifolds import SE2, SO3, Circle
 from otm.networks import Potential, VectorField
+from otm.settings import ConfigError, OptimizerSettings, TrainConfig
 from otm.transport import compiled
 from otm.transport.compiled import AUTO_FROM_ITERATIONS, resolve_compile
-from otm.transport.trainer import OptimizerSettings, TrainData, Trainer
+from otm.transport.trainer import TrainData, Trainer
 
 from conftest import TINY, run_otm
 
 
-def setup(m, runs=1, cond_dim=0, compile=False, n=300):
+def setup(m, runs=1, cond_dim=0, compile=False, n=300, lipschitz_penalty=0.0, steep=1.0):
+    """A trainer and its data; ``steep`` scales phi's output layer (steep enough, the penalty acts)."""
     torch.manual_seed(0)
     kw = dict(width=16, blocks=2, input_gain=5.0, runs=runs, cond_dim=cond_dim)
     phi, field = Potential(m, **kw), VectorField(m, **kw)
+    with torch.no_grad():
+        phi.body.weights[-1].mul_(steep)
     g = torch.Generator().manual_seed(1)
     p = torch.stack([m.random_uniform(n, g) for _ in range(runs)])
     q = torch.stack([m.random_uniform(n, g) for _ in range(runs)])
@@ -32,7 +37,8 @@ def setup(m, runs=1, cond_dim=0, compile=False, n=300):
     if cond_dim:
         for net in (phi, field):
             net.standardise_condition(y)
-    s = OptimizerSettings(iterations=100, batch_size=32, phi_batch_size=64, inner_steps=3, ema_decay=0.9)
+    s = OptimizerSettings(iterations=100, batch_size=32, phi_batch_size=64, inner_steps=3, ema_decay=0.9,
+                          lipschitz_penalty=lipschitz_penalty)
     return Trainer(m, phi, field, s, seed=3, compile=compile), TrainData(p, q, y, y)
 
 
@@ -42,26 +48,48 @@ def state(tr):
             [p.clone() for e in tr.ema for p in e.module.parameters()])
 
 
-def assert_same(a, b, atol):
+def assert_same(a, b, atol, rtol=1e-4):
     for xs, ys in zip(a, b, strict=True):
         for x, y in zip(xs, ys, strict=True):
-            assert torch.allclose(x, y, atol=atol, rtol=1e-4), (x - y).abs().max()
+            assert x.dtype == y.dtype and torch.allclose(x, y, atol=atol, rtol=rtol), (x - y).abs().max()
 
 
-@pytest.mark.parametrize("m,runs,cond_dim", [(Circle(), 1, 0), (SE2(), 2, 0), (SO3(), 2, 3)],
-                         ids=["s1", "se2-stacked", "so3-stacked-conditional"])
-def test_functional_steps_equal_the_eager_steps(monkeypatch, m, runs, cond_dim):
-    eager, data = setup(m, runs, cond_dim)
-    monkeypatch.setattr(compiled, "compiled_steps", lambda device_type: (compiled.u_step, compiled.phi_step))
-    monkeypatch.setattr("otm.transport.trainer.compiled_steps", compiled.compiled_steps)
-    functional, _ = setup(m, runs, cond_dim, compile=True)
-    assert functional.compiled and not eager.compiled
+CASES = [(Circle(), 1, 0, 0.0), (SE2(), 2, 0, 0.0), (SO3(), 2, 3, 0.0), (Circle(), 1, 0, 1.0), (SO3(), 2, 3, 1.0)]
+IDS = ["s1", "se2-stacked", "so3-stacked-conditional", "s1-lipschitz", "so3-stacked-conditional-lipschitz"]
+
+
+@pytest.mark.parametrize("m,runs,cond_dim,penalty", CASES, ids=IDS)
+def test_eager_steps_are_the_torch_func_steps(monkeypatch, m, runs, cond_dim, penalty):
+    """Eagerly the steps differentiate the modules through autograd, under torch.compile through
+    torch.func: run eagerly, the torch.func branch gives the same numbers, bitwise."""
+    steep = 30.0 if penalty else 1.0
+    eager, data = setup(m, runs, cond_dim, lipschitz_penalty=penalty, steep=steep)
+    func, _ = setup(m, runs, cond_dim, lipschitz_penalty=penalty, steep=steep)
+    j_eager = torch.stack([eager.step(data) for _ in range(3)])
+    monkeypatch.setattr(compiled, "is_compiling", lambda: True)
+    j_func = torch.stack([func.step(data) for _ in range(3)])
+    assert not func.compiled and j_eager.shape == (3, runs)
+    assert torch.equal(j_func, j_eager)
+    assert_same(state(func), state(eager), atol=0, rtol=0)
+
+
+@pytest.mark.parametrize("m,runs,cond_dim,penalty", CASES, ids=IDS)
+def test_compiled_steps_equal_the_eager_steps(m, runs, cond_dim, penalty):
+    """Through torch.compile (inductor, C++ wrapper on the CPU), float32: S1, stacked SE(2), stacked
+    conditional SO(3) (as the dynamic filter has), and with the Lipschitz penalty acting."""
+    steep = 30.0 if penalty else 1.0
+    eager, data = setup(m, runs, cond_dim, lipschitz_penalty=penalty, steep=steep)
+    fast, _ = setup(m, runs, cond_dim, compile=True, lipschitz_penalty=penalty, steep=steep)
     j_eager = torch.stack([eager.step(data) for _ in range(4)])
-    j_func = torch.stack([functional.step(data) for _ in range(4)])
-    assert j_eager.shape == (4, runs)
-    assert torch.allclose(j_func, j_eager, atol=1e-5, rtol=1e-4)
-    assert_same(state(functional), state(eager), atol=1e-6)
-    assert float(functional.opt_field.steps[0]) == 4 * 3 and float(functional.opt_phi.steps[0]) == 4
+    j_fast = torch.stack([fast.step(data) for _ in range(4)])
+    assert fast.compiled and not eager.compiled and j_fast.shape == (4, runs)
+    assert float(fast.opt_field.steps[0]) == 4 * 3 and float(fast.opt_phi.steps[0]) == 4
+    assert torch.allclose(j_fast, j_eager, atol=1e-5, rtol=1e-4)
+    assert_same(state(fast), state(eager), atol=1e-6)
+    if penalty:  # it acts, on the weights; J, the objective, is reported without it
+        plain, _ = setup(m, runs, cond_dim, steep=steep)
+        assert torch.allclose(plain.step(data), j_fast[0], atol=1e-5, rtol=1e-4)
+        assert not torch.allclose(next(plain.phi.parameters()), next(fast.phi.parameters()), atol=1e-4)
 
 
 @pytest.fixture
@@ -72,51 +100,51 @@ def float64():
     torch.set_default_dtype(old)
 
 
-def test_compiled_steps_equal_the_eager_steps(float64):
-    """Through torch.compile (inductor, C++ wrapper): stacked conditional runs, as the dynamic filter has.
-
-    In float64 (float32 runs through the CLI test below): dynamo once took Adam's 0-d float64 step
-    counters for Python scalars and dropped their increments (NaN from the first step)."""
+def test_compiled_steps_equal_the_eager_steps_in_float64(float64):
+    """Stacked conditional runs in float64: dynamo once took Adam's 0-d float64 step counters for
+    Python scalars and dropped their increments (NaN from the first step); float32 counters."""
     m = Circle()
     eager, data = setup(m, runs=2, cond_dim=1)
     fast, _ = setup(m, runs=2, cond_dim=1, compile=True)
     j_eager = torch.stack([eager.step(data) for _ in range(3)])
     j_fast = torch.stack([fast.step(data) for _ in range(3)])
     assert fast.compiled and next(fast.phi.parameters()).dtype == float64
+    assert fast.opt_phi.steps[0].dtype == torch.float32
     assert float(fast.opt_field.steps[0]) == 3 * 3 and float(fast.opt_phi.steps[0]) == 3
-    assert torch.allclose(j_fast, j_eager, atol=1e-5, rtol=1e-4)
-    assert_same(state(fast), state(eager), atol=1e-5)
+    assert torch.allclose(j_fast, j_eager, atol=1e-10, rtol=1e-8)
+    assert_same(state(fast), state(eager), atol=1e-10, rtol=1e-8)
 
 
-def test_a_failed_compile_trains_eagerly(monkeypatch, caplog):
-    def broken(*args, **kwargs):
-        raise RuntimeError("no C++ compiler found")
+def _broken(*args, **kwargs):
+    raise RuntimeError("no C++ compiler found")
 
-    monkeypatch.setattr("otm.transport.trainer.compiled_steps", lambda device_type: (broken, broken))
+
+@pytest.mark.parametrize("which", ["both", "phi-step"])
+def test_a_failed_compile_trains_eagerly(monkeypatch, caplog, which):
+    """A compile failing on a step's first call (the U-step's, or the phi-step's after the U-step
+    compiled) leaves the trainer eager from then on: the eager numbers, a warning."""
+    steps = (_broken, _broken) if which == "both" else (compiled.u_step, _broken)
+    monkeypatch.setattr("otm.transport.trainer.compiled_steps", lambda device_type: steps)
     eager, data = setup(Circle())
     fallback, _ = setup(Circle(), compile=True)
+    assert fallback.compiled
     with caplog.at_level(logging.WARNING, logger="otm.transport.trainer"):
         fallback.step(data)
     eager.step(data)
     assert not fallback.compiled
     assert "torch.compile failed (RuntimeError: no C++ compiler found); training eagerly" in caplog.text
-    assert_same(state(fallback), state(eager), atol=0)
-
-
-def test_the_lipschitz_penalty_keeps_the_eager_step():
-    m = SO3()
-    torch.manual_seed(0)
-    s = OptimizerSettings(lipschitz_penalty=1.0)
-    tr = Trainer(m, Potential(m, width=8), VectorField(m, width=8), s, compile=True)
-    assert not tr.compiled
+    assert_same(state(fallback), state(eager), atol=0, rtol=0)
+    fallback.step(data)  # eager from now on
+    eager.step(data)
+    assert_same(state(fallback), state(eager), atol=0, rtol=0)
 
 
 def test_compile_setting():
     assert resolve_compile("auto", AUTO_FROM_ITERATIONS) and not resolve_compile("auto", AUTO_FROM_ITERATIONS - 1)
     assert resolve_compile(True, 1) and not resolve_compile(False, 10 ** 6)
-    assert parse_compile({"compile": "auto"}) == "auto"
+    assert TrainConfig(compile="auto").check().compile == "auto"
     with pytest.raises(ConfigError, match=r"compile='yes': allowed: true, false, auto"):
-        parse_compile({"compile": "yes"})
+        TrainConfig(compile="yes").check()
 
 
 def test_otm_train_compiled_equals_eager_and_auto_skips_short_runs(workdir):

@@ -8,22 +8,22 @@ import pytest
 import torch
 
 from conftest import TINY, run_otm
-from otm.config import ConfigError, parse_device
+from otm.settings import ConfigError, resolve_device
 
 no_gpu = pytest.mark.skipif(torch.cuda.is_available(), reason="checks the machine without a GPU")
 
 
-def test_parse_device(monkeypatch):
+def test_resolve_device(monkeypatch):
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
-    assert parse_device("cpu") == "cpu" and parse_device("auto") == "cpu"
+    assert resolve_device("cpu") == "cpu" and resolve_device("auto") == "cpu"
     with pytest.raises(ConfigError, match=r"^device=cuda: torch.cuda.is_available\(\) is False .*device=cpu or "
                                           r"device=auto$"):
-        parse_device("cuda")
+        resolve_device("cuda")
     monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
-    assert parse_device("auto") == "cuda" and parse_device("cuda") == "cuda" and parse_device("cpu") == "cpu"
+    assert resolve_device("auto") == "cuda" and resolve_device("cuda") == "cuda" and resolve_device("cpu") == "cpu"
     for bad in ("gpu", "CUDA", None, 0):
         with pytest.raises(ConfigError, match=r"allowed: auto, cpu, cuda"):
-            parse_device(bad)
+            resolve_device(bad)
 
 
 @no_gpu
@@ -45,6 +45,7 @@ def test_unknown_device_names_the_allowed_values(workdir):
 
 
 @no_gpu
+@pytest.mark.slow
 def test_auto_falls_back_to_cpu_and_resumes_a_checkpoint_from_another_device(workdir):
     run_dir = workdir / "run"
     proc = run_otm(["train", *TINY, "device=auto", f"hydra.run.dir={run_dir}"], workdir)

@@ -9,7 +9,7 @@ from omegaconf import OmegaConf
 from otm.distributions import DistributionConfigError, build_distribution
 from otm.manifolds import SE2, SO3, Circle
 
-CONF = __import__("pathlib").Path(__file__).resolve().parents[1] / "conf" / "distribution"
+CONF = __import__("pathlib").Path(__file__).resolve().parents[1] / "otm" / "conf" / "distribution"
 
 
 def g(seed=0):

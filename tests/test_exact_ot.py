@@ -8,7 +8,8 @@ import pytest
 import torch
 from scipy.optimize import linear_sum_assignment
 
-from otm.exact_ot import circle_ot, discrete_ot_cost
+from otm import exact_ot
+from otm.exact_ot import circle_ot, discrete_ot_cost, exact_transport
 from otm.manifolds import SE2, SO3, Circle, Euclidean, Torus
 
 TWO_PI = 2 * math.pi
@@ -135,3 +136,44 @@ def test_discrete_ot_cost_subsamples():
     b = discrete_ot_cost(m, x, y, max_n=100, generator=torch.Generator().manual_seed(7))
     assert a == b and a > 0
     assert discrete_ot_cost(m, x, x, max_n=1000) == pytest.approx(0.0, abs=1e-12)
+
+
+# ---- the per-manifold solver registry ---------------------------------------------------
+
+class _MyCircle(Circle):
+    """A subclass: inherits the circle's solver through the registry's MRO lookup."""
+
+
+@pytest.mark.parametrize("manifold", [Circle(), _MyCircle()], ids=["circle", "subclass"])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_exact_transport_circle_matches_lp(manifold, dtype):
+    rng = np.random.default_rng(11)
+    x, y = CASES["bimodal"](rng, 120)
+    xt, yt = torch.as_tensor(x, dtype=dtype), torch.as_tensor(y, dtype=dtype)
+    result = exact_transport(manifold, xt, yt)
+    assert result is not None
+    cost, tmap = result
+    xd, yd = xt.double().numpy(), yt.double().numpy()
+    assert cost == pytest.approx(lp_cost(xd, yd), abs=1e-10)
+    assert cost == circle_ot(xd, yd)[0]
+    z = tmap(xt)
+    assert isinstance(z, torch.Tensor) and z.dtype == dtype and z.shape == xt.shape
+    np.testing.assert_allclose(np.sort(z.double().numpy()), np.sort(yd), atol=1e-5)
+
+
+@pytest.mark.parametrize("manifold", [SE2(), SO3(), Torus(2), Euclidean(3)], ids=repr)
+def test_exact_transport_none_without_a_solver(manifold):
+    g = torch.Generator().manual_seed(0)
+    x, y = manifold.random_uniform(10, generator=g), manifold.random_uniform(10, generator=g)
+    assert exact_ot.exact_solver(manifold) is None
+    assert exact_transport(manifold, x, y) is None
+
+
+def test_exact_transport_goes_through_the_registry(monkeypatch):
+    x = torch.tensor([0.1, 2.0])
+    monkeypatch.delitem(exact_ot.EXACT_SOLVERS, Circle)
+    assert exact_transport(Circle(), x, x) is None
+    calls = []
+    monkeypatch.setitem(exact_ot.EXACT_SOLVERS, Torus, lambda m, a, b: calls.append(m) or (0.0, lambda z: z))
+    t = Torus(2)
+    assert exact_transport(t, x, x)[0] == 0.0 and calls == [t]

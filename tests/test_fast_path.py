@@ -13,7 +13,8 @@ import torch
 from otm.manifolds import SE2, SO3, Circle
 from otm.networks import Potential, VectorField
 from otm.transport.objective import dual_objective, inner_objective
-from otm.transport.trainer import OptimizerSettings, TrainData, Trainer
+from otm.settings import OptimizerSettings
+from otm.transport.trainer import TrainData, Trainer
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from benchmarks import reference  # noqa: E402
@@ -97,7 +98,8 @@ def test_stacked_trainer_steps_each_run_as_if_alone():
     """Each run of a two-run trainer moves exactly as a single-run trainer (same start, fed the same
     batches) does: Adam on the stacked weights is the runs' own Adams side by side."""
     m = Circle()
-    s = OptimizerSettings(iterations=5, inner_steps=2, batch_size=8, schedule="constant", lr_final=1e-3)
+    s = OptimizerSettings(iterations=5, inner_steps=2, batch_size=8, phi_batch_size=12, schedule="constant",
+                          lr_final=1e-3)
     g = torch.Generator().manual_seed(0)
     x = torch.stack([m.random_uniform(50, g), m.random_uniform(50, g)])
     y = torch.stack([m.random_uniform(50, g), m.random_uniform(50, g)])
@@ -119,8 +121,8 @@ def test_stacked_trainer_steps_each_run_as_if_alone():
             # replay the stacked trainer's index draws and keep run i's rows
             gen = torch.Generator().set_state(state)
             idx = [torch.randint(50, (s.inner_steps, 2, s.batch_size), generator=gen)[:, i],
-                   torch.randint(50, (2, s.batch_size), generator=gen)[i],
-                   torch.randint(50, (2, s.batch_size), generator=gen)[i]]
+                   torch.randint(50, (2, s.phi_batch_size), generator=gen)[i],
+                   torch.randint(50, (2, s.phi_batch_size), generator=gen)[i]]
             tr._indices = _replay(idx)
             tr.step(TrainData(p=x[i], q=y[i]))
     for i, tr in enumerate(singles):
@@ -136,20 +138,26 @@ def _replay(draws):
     return indices
 
 
-def test_adam_matches_torch_adam():
-    """otm's Adam (torch's functional fused update) steps exactly as torch.optim.Adam does."""
-    from otm.transport.trainer import Adam
+def test_adam_update_matches_torch_adam():
+    """The training steps' one Adam (compiled.adam_update, with the trainer's state holder) steps as
+    torch.optim.Adam does, per tensor, whatever the tensors' shapes."""
+    from otm.transport.compiled import adam_update
+    from otm.transport.trainer import AdamState
 
     torch.manual_seed(0)
-    a, b = torch.nn.Parameter(torch.randn(3, 4)), torch.nn.Parameter(torch.randn(3, 4))
-    with torch.no_grad():
-        b.copy_(a)
-    mine, ref = Adam([a], betas=(0.9, 0.99)), torch.optim.Adam([b], lr=1e-2, betas=(0.9, 0.99))
+    mine = [torch.randn(3, 4), torch.randn(1, 1, 5), torch.randn(())]
+    ref = [torch.nn.Parameter(p.clone()) for p in mine]
+    state = AdamState(mine, betas=(0.9, 0.99))
+    opt = torch.optim.Adam(ref, lr=1e-2, betas=(0.9, 0.99))
+    lr = torch.tensor(1e-2)
     for k in range(5):
-        target = torch.randn(3, 4)
-        for p, opt in ((a, mine), (b, ref)):
-            opt.zero_grad()
-            ((p - target) ** 2).sum().backward()
-        mine.step(1e-2)
-        ref.step()
-    assert torch.allclose(a, b, atol=1e-6)
+        targets = [torch.randn_like(p) for p in mine]
+        grads = [2 * (p - t) for p, t in zip(mine, targets)]
+        adam_update(mine, grads, *state.tensors(), lr, state.beta1, state.beta2, state.eps)
+        opt.zero_grad()
+        sum(((p - t) ** 2).sum() for p, t in zip(ref, targets)).backward()
+        opt.step()
+        for a, b in zip(mine, ref, strict=True):
+            assert torch.allclose(a, b, atol=1e-6), k
+    assert all(s.dtype == torch.float32 and float(s) == 5 for s in state.steps)
+    assert torch.allclose(state.exp_avg_sq[0], opt.state[ref[0]]["exp_avg_sq"], atol=1e-7)

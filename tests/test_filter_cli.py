@@ -14,10 +14,11 @@ from conftest import run_otm, run_until_checkpoint_then_sigterm
 from otm.filtering.conditional import ConditionalMap, joint_training_data
 from otm.filtering.models import LinearGaussian
 from otm.networks import Potential, VectorField
-from otm.transport.trainer import OptimizerSettings, Trainer
+from otm.settings import OptimizerSettings
+from otm.transport.trainer import Trainer
 
 N = 200  # particles in the tiny runs
-TINY = ["model.iterations=20", "optimizer.log_every=5", f"model.n={N}", "model.n_train=256",
+TINY = ["optimizer.iterations=20", "optimizer.log_every=5", f"filter.particles={N}", "data.n_train=256",
         "eval.repeats=2", "eval.every=10"]
 TINY_EXACT = {"s1_static": ["model.exact.n_grid=500"],
               "se2_static": ["model.exact.nx=40", "model.exact.ntheta=90"],
@@ -27,10 +28,11 @@ SHAPES = {"s1_static": (), "se2_static": (3,), "so3_static": (3, 3), "linear_gau
 OBS_DIM = {"s1_static": 1, "se2_static": 1, "so3_static": 4, "linear_gaussian": 1}
 FIGURES = {"s1_static": ["setup.png", "posterior.png"], "se2_static": ["poses.png", "predictive.png"],
            "so3_static": ["posterior.png"], "linear_gaussian": ["posterior.png"]}
-TINY_DYNAMIC = ["model=s1_dynamic", "model.steps=2", "model.simulations=2", "model.n=128",
-                "model.iterations_first=20", "model.iterations=5", "optimizer.log_every=5"]
+TINY_DYNAMIC = ["model=s1_dynamic", "filter.steps=2", "filter.simulations=2", "filter.particles=128",
+                "filter.iterations_first=20", "optimizer.iterations=5", "optimizer.log_every=5"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("model", ["s1_static", "se2_static", "so3_static", "linear_gaussian"])
 def test_static_filter_writes_every_output(workdir, model):
     run_dir = workdir / "run"
@@ -75,26 +77,28 @@ def test_static_filter_writes_every_output(workdir, model):
         assert m["exact_mean"][0] == pytest.approx(0.8, abs=1e-9) and m["exact_cov"][0][0] == pytest.approx(0.2)
 
 
+@pytest.mark.slow
 def test_static_filter_resumes(workdir):
     run_dir = workdir / "run"
     run_otm(["filter", *TINY, *TINY_EXACT["s1_static"], f"hydra.run.dir={run_dir}"], workdir)
-    proc = run_otm(["filter", f"resume={run_dir}", "model.iterations=30"], workdir)
+    proc = run_otm(["filter", f"resume={run_dir}", "optimizer.iterations=30"], workdir)
     assert "resumed from" in proc.stderr + proc.stdout + (run_dir / "filter.log").read_text()
     m = json.loads((run_dir / "metrics.json").read_text())
     assert m["iterations"] == 30
 
 
+@pytest.mark.slow
 def test_dynamic_filter_writes_every_output_and_resumes(workdir):
     run_dir = workdir / "dyn"
-    run_otm(["filter", *TINY_DYNAMIC, "model.simulations=1", f"hydra.run.dir={run_dir}"], workdir)
+    run_otm(["filter", *TINY_DYNAMIC, "filter.simulations=1", f"hydra.run.dir={run_dir}"], workdir)
     first = json.loads((run_dir / "metrics.json").read_text())
     assert first["simulations"] == 1
-    run_otm(["filter", f"resume={run_dir}", "model.simulations=2"], workdir)
+    run_otm(["filter", f"resume={run_dir}", "filter.simulations=2"], workdir)
     for f in ["checkpoint.pt", "trajectories.npz", "metrics.json", "filter.log", "trajectories.png", "mse.png"]:
         assert (run_dir / f).is_file(), f
     m = json.loads((run_dir / "metrics.json").read_text())
     assert m["simulations"] == 2 and set(m["setups"]) == {"known", "unknown"}
-    assert m["setups"]["known"]["u_filter"] == m["u_true"] and m["setups"]["unknown"]["u_filter"] == 0.0
+    assert m["setups"]["known"]["u_assumed"] == m["u_true"] and m["setups"]["unknown"]["u_assumed"] == 0.0
     for setup in m["setups"].values():
         for k in ("ot", "enkf", "sir"):
             assert len(setup["mse"][k]) == 2 and all(np.isfinite(setup["mse"][k]))
@@ -111,8 +115,9 @@ def test_dynamic_filter_writes_every_output_and_resumes(workdir):
     np.testing.assert_array_equal(z["known_true"], z["unknown_true"])
 
 
+@pytest.mark.slow
 def test_dynamic_sigterm_then_resume_equals_uninterrupted_run(workdir):
-    args = [*TINY_DYNAMIC, "model.simulations=3", "model.iterations_first=60"]
+    args = [*TINY_DYNAMIC, "filter.simulations=3", "filter.iterations_first=60"]
     full = workdir / "full"
     run_otm(["filter", *args, f"hydra.run.dir={full}"], workdir)
 
@@ -132,7 +137,7 @@ def test_dynamic_sigterm_then_resume_equals_uninterrupted_run(workdir):
 
 def test_dynamic_cfg_job(workdir):
     cfg = run_otm(["filter", "--cfg", "job", "model=s1_dynamic"], workdir).stdout
-    for text in ["name: s1_dynamic", "mode: dynamic", "u_true:", "u_filter:", "known:", "unknown:",
+    for text in ["name: s1_dynamic", "mode: dynamic", "u_true:", "u_assumed:", "known:", "unknown:",
                  "simulations: 10", "iterations_first:", "warm_start:", "process_std:"]:
         assert text in cfg, text
     assert "manifold:\n  name: s1" in cfg
@@ -141,9 +146,9 @@ def test_dynamic_cfg_job(workdir):
 @pytest.mark.parametrize("args, key", [
     (["model=so3_static", "model.y=[1.0,0.0,0.0]"], "model.y"),
     (["model.y=[1.0,2.0]"], "model.y"),
-    (["manifold=se2"], "model.manifold"),
+    (["manifold=se2"], "manifold"),
     (["model.noise_std=0"], "model.noise_std"),
-    (["model.n_train=10"], "optimizer.batch_size"),
+    (["data.n_train=10"], "optimizer.batch_size"),
     (["model=s1_dynamic", "model.y=[1.0]"], "model.y"),
 ])
 def test_bad_config_exits_2_with_one_line(workdir, args, key):
@@ -154,6 +159,7 @@ def test_bad_config_exits_2_with_one_line(workdir, args, key):
     assert "Traceback" not in proc.stderr
 
 
+@pytest.mark.slow
 def test_conditional_map_matches_kalman_posterior():
     """R^1, X ~ N(0, 1), Y = X + W, W ~ N(0, 0.5^2): posterior N(0.8 y, 0.2) for every y.
 

@@ -9,7 +9,8 @@ from otm.filtering.conditional import ConditionalMap, joint_training_data
 from otm.filtering.models import (CircleDynamics, CircleRangeSensor, LinearGaussian, PoseRangeSensor,
                                   RotationSensor)
 from otm.networks import Potential, VectorField
-from otm.transport.trainer import OptimizerSettings, Trainer
+from otm.settings import OptimizerSettings
+from otm.transport.trainer import Trainer
 
 
 def test_circle_sensor_known_angles():

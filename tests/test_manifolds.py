@@ -5,10 +5,19 @@ import math
 import pytest
 import torch
 
-from otm.manifolds import SE2, SO3, Circle, Euclidean, Torus
+from otm.manifolds import SE2, SO3, Circle, Euclidean, Manifold, Torus
 from otm.manifolds.so3 import expm_so3, hat, log_so3, rotation_angle_sq
 
-torch.set_default_dtype(torch.float64)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def float64_default():
+    """These identities are checked to ~1e-9: float64 here, restored after this module."""
+    previous = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float64)
+    yield
+    torch.set_default_dtype(previous)
+
 
 MANIFOLDS = [Circle(), SE2(), SO3(), Euclidean(3), Torus(3)]
 IDS = [repr(m) for m in MANIFOLDS]
@@ -175,3 +184,60 @@ def test_uniform_circle_and_geodesic():
     assert abs(z.mean().item() - math.pi) < 0.05
     traj = s1.geodesic(torch.tensor([6.0]), torch.tensor([[1.0]]), torch.linspace(0, 1, 3))
     assert torch.allclose(traj[:, 0], torch.tensor([6.0, 6.5 - 2 * math.pi, 7.0 - 2 * math.pi]))
+
+
+# ---- pure geometry: no other subsystem's hooks on Manifold -------------------------------
+
+class Plane(Manifold):
+    """A new manifold (R^2) with no entry in any subsystem's registry."""
+
+    name = "plane"
+    point_shape = (2,)
+    tangent_dim = 2
+    embed_dim = 2
+
+    def embed(self, z):
+        return z
+
+    def exp(self, z, v):
+        return z + v
+
+    def log(self, z, w):
+        return w - z
+
+    def sq_dist(self, z, w):
+        return (z - w).square().sum(-1)
+
+    def metric_diag(self):
+        return torch.ones(2)
+
+    def origin(self):
+        return torch.zeros(2)
+
+    def random_uniform(self, n, generator=None, low=-1.0, high=1.0):
+        return low + (high - low) * torch.rand(n, 2, generator=generator)
+
+
+@pytest.mark.parametrize("cls", [Manifold, Circle, SE2, SO3, Euclidean, Torus])
+def test_manifold_carries_no_subsystem_hooks(cls):
+    for hook in ("renderer", "chordal_pair_sum", "exact_transport"):
+        assert not hasattr(cls, hook), f"{cls.__name__}.{hook}"
+
+
+def test_new_manifold_without_entries_falls_back_everywhere(tmp_path):
+    from otm import exact_ot, metrics
+    from otm.plots import RENDERERS, renderer_for, plot_transport
+
+    m = Plane()
+    g = gen(12)
+    x, y = m.random_uniform(40, g), m.random_uniform(30, g) + 0.5
+    assert renderer_for(m) is RENDERERS["generic"]
+    assert metrics.fast_pair_sum(m) is None
+    assert exact_ot.exact_transport(m, x, y) is None
+    # the generic paths run: tiled energy distance (= the dense one), LP cost, generic figures
+    dense = float(2 * torch.cdist(x, y).mean() - torch.cdist(x, x).mean() - torch.cdist(y, y).mean())
+    assert metrics.energy_distance(m, x, y, chunk=8) == pytest.approx(dense, rel=1e-9)
+    assert exact_ot.discrete_ot_cost(m, x, y) > 0
+    traj = m.geodesic(x, 0.3 * torch.randn(40, 2, generator=g), torch.linspace(0, 1, 3))
+    paths = plot_transport(m, {"source": x, "target": y, "trajectory": traj}, tmp_path, "plane")
+    assert sorted(p.name for p in paths) == ["components.png", "trajectory.png"]

@@ -45,8 +45,37 @@ def test_generic_tiles_equal_circle_formula():
     x = torch.remainder(torch.randn(300, generator=g), 2 * math.pi)
     y = c.random_uniform(200, generator=g)
     ex, ey = c.embed(x.double()), c.embed(y.double())
-    assert metrics._pair_sum(ex, ey, 64) == pytest.approx(Circle().chordal_pair_sum(x, y), rel=1e-12)
-    assert metrics._pair_sum(ex, ex, 64, same=True) == pytest.approx(Circle().chordal_pair_sum(x, x), rel=1e-12)
+    fast = metrics.fast_pair_sum(c)
+    assert fast is not None
+    assert metrics._pair_sum(ex, ey, 64) == pytest.approx(fast(c, x, y), rel=1e-12)
+    assert metrics._pair_sum(ex, ex, 64, same=True) == pytest.approx(fast(c, x, x), rel=1e-12)
+    assert fast(c, x, y) == metrics.circle_chordal_pair_sum(x, y)
+
+
+class _MyCircle(Circle):
+    """A subclass: inherits the circle's closed form through the registry's MRO lookup."""
+
+
+def test_pair_sum_registry_lookup_is_by_class_mro():
+    assert metrics.fast_pair_sum(Circle()) is metrics.FAST_PAIR_SUMS[Circle]
+    assert metrics.fast_pair_sum(_MyCircle()) is metrics.FAST_PAIR_SUMS[Circle]
+    for m in (SE2(), SO3(), Torus(2), Euclidean(2)):
+        assert metrics.fast_pair_sum(m) is None
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_circle_closed_form_gives_the_tiled_numbers(monkeypatch, dtype):
+    # energy distance and noise floor through the registry entry vs with it removed (tiled sums)
+    g = torch.Generator().manual_seed(7)
+    c = Circle()
+    x = torch.remainder(0.8 * torch.randn(120, generator=g), 2 * math.pi).to(dtype)
+    y = c.random_uniform(90, generator=g).to(dtype)
+    ed_fast = metrics.energy_distance(c, x, y, chunk=32)
+    floor_fast = metrics.noise_floor(c, lambda k: x[:k], 100, repeats=2)
+    monkeypatch.delitem(metrics.FAST_PAIR_SUMS, Circle)
+    assert metrics.fast_pair_sum(c) is None
+    assert metrics.energy_distance(c, x, y, chunk=32) == pytest.approx(ed_fast, rel=1e-10, abs=1e-13)
+    assert metrics.noise_floor(c, lambda k: x[:k], 100, repeats=2) == pytest.approx(floor_fast, rel=1e-5)
 
 
 @pytest.mark.parametrize("manifold", MANIFOLDS, ids=repr)
@@ -73,7 +102,7 @@ def test_energy_distance_large_n_is_quick():
     ed = metrics.energy_distance(c, x, y)
     assert math.isfinite(ed) and ed > 0.01
     pair = metrics._pair_sum(c.embed(x.double()), c.embed(y.double()), 2048)
-    assert pair == pytest.approx(Circle().chordal_pair_sum(x, y), rel=1e-10)
+    assert pair == pytest.approx(metrics.circle_chordal_pair_sum(x, y), rel=1e-10)
 
 
 def test_noise_floor_positive_and_shrinks_like_one_over_n():

@@ -10,7 +10,7 @@ import torch
 from scipy.special import i0
 
 from otm.manifolds import SE2, SO3, Circle, Euclidean, Torus
-from otm.plots import RENDERERS, plot_transport, rule_of_thumb_kappa, von_mises_kde
+from otm.plots import MANIFOLD_RENDERERS, RENDERERS, plot_transport, renderer_for, rule_of_thumb_kappa, von_mises_kde
 from otm.plots.transport import _unwrap, _wrapped_polyline
 
 TWO_PI = 2.0 * math.pi
@@ -154,9 +154,7 @@ def test_missing_keys_are_skipped(tmp_path):
 
 
 class _NewManifold:
-    """Not a Manifold subclass, unknown renderer name: only ``embed`` is used."""
-
-    renderer = "something_new"
+    """Not a Manifold subclass, no entry in MANIFOLD_RENDERERS: only ``embed`` is used."""
 
     def embed(self, z):
         return torch.cat([z, z.square()], dim=-1)
@@ -174,7 +172,28 @@ def test_unknown_renderer_falls_back_to_generic(tmp_path):
 def test_dispatch_goes_through_the_registry(tmp_path, monkeypatch):
     calls = []
     monkeypatch.setitem(RENDERERS, "generic", lambda m, s, o, t: calls.append((m, t)) or [])
-    obj = type("Bare", (), {})()       # no renderer attribute at all -> "generic"
+    obj = type("Bare", (), {})()       # no class entry at all -> "generic"
     assert plot_transport(obj, {}, tmp_path, "x") == []
     assert calls == [(obj, "x")]
     assert set(RENDERERS) >= {"circle", "planar_pose", "rotation", "generic"}
+
+
+class _MyCircle(Circle):
+    """A subclass: drawn like its parent through the MRO lookup."""
+
+
+@pytest.mark.parametrize("manifold, kind", [
+    (Circle(), "circle"), (_MyCircle(), "circle"), (SE2(), "planar_pose"), (SO3(), "rotation"),
+    (Torus(2), "generic"), (Euclidean(1), "generic"), (_NewManifold(), "generic"),
+], ids=["circle", "circle-subclass", "se2", "so3", "torus", "euclidean", "not-a-manifold"])
+def test_renderer_lookup_by_class(manifold, kind):
+    assert renderer_for(manifold) is RENDERERS[kind]
+
+
+def test_renderer_entries_are_per_class(monkeypatch):
+    monkeypatch.setitem(MANIFOLD_RENDERERS, Torus, "rotation")
+    assert renderer_for(Torus(2)) is RENDERERS["rotation"]
+    monkeypatch.setitem(MANIFOLD_RENDERERS, _MyCircle, "no_such_kind")  # unknown kind -> generic
+    assert renderer_for(_MyCircle()) is RENDERERS["generic"]
+    monkeypatch.delitem(MANIFOLD_RENDERERS, Circle)
+    assert renderer_for(Circle()) is RENDERERS["generic"]

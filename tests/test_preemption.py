@@ -8,13 +8,16 @@ import subprocess
 import time
 from pathlib import Path
 
+import pytest
 import torch
 from omegaconf import OmegaConf
 
 from conftest import TINY, otm_cmd, run_otm, run_until_checkpoint_then_sigterm
-from otm.cli import _refuse_explicit
+from otm.rundir import RunDir
 
 ARGS = ["train", *TINY, "optimizer.iterations=400", "checkpoint_every=10", "optimizer.log_every=10"]
+
+pytestmark = pytest.mark.slow  # end-to-end runs (subprocesses); `make test-fast` skips them
 
 
 def _iteration(run_dir: Path) -> int:
@@ -41,7 +44,7 @@ def test_sigterm_then_the_same_command_resumes(workdir):
         f"otm: resuming the interrupted run in {run_dir} (checkpoint.pt, same overrides)"]
     assert f"resumed from {run_dir / 'checkpoint.pt'} at iteration {stopped}" in proc.stdout
     metrics = json.loads((run_dir / "metrics.json").read_text())
-    assert "status" not in metrics and metrics["iterations"] == 400 and _iteration(run_dir) == 400
+    assert metrics["status"] == "finished" and metrics["iterations"] == 400 and _iteration(run_dir) == 400
     history = json.loads((run_dir / "history.json").read_text())
     assert history["iteration"] == list(range(10, 401, 10))  # the resumed run continued the first one's log
 
@@ -109,21 +112,25 @@ def _folder(path: Path, overrides: list[str], metrics: dict | None, checkpoint: 
     return path
 
 
+def _refusal(path: Path, overrides: list[str]) -> str | None:
+    return RunDir(path).admit("train", overrides).refusal
+
+
 def test_which_explicit_folders_a_run_may_take(tmp_path):
     same = ["seed=1", "optimizer.lr=0.001", "hydra.run.dir=x"]
-    assert _refuse_explicit(tmp_path / "new", "train", same) is None
+    assert _refusal(tmp_path / "new", same) is None
     finished = _folder(tmp_path / "finished", ["seed=1", "optimizer.lr=0.001"], {"ed_forward_ratio": 1.0})
     failed = _folder(tmp_path / "failed", ["seed=1", "optimizer.lr=0.001"], {"status": "failed", "error": "nan"})
     for d in (finished, failed):
-        assert "already holds a run" in _refuse_explicit(d, "train", same)
+        assert "already holds a run" in _refusal(d, same)
     killed = _folder(tmp_path / "killed", ["seed=1", "optimizer.lr=0.001"], None)
-    assert _refuse_explicit(killed, "train", ["optimizer.lr=0.001", "seed=1"]) is None  # order does not matter
-    assert "optimizer.lr=0.01 here, optimizer.lr=0.001 in the run" in _refuse_explicit(
-        killed, "train", ["seed=1", "optimizer.lr=0.01"])
+    assert _refusal(killed, ["optimizer.lr=0.001", "seed=1"]) is None  # order does not matter
+    assert "optimizer.lr=0.01 here, optimizer.lr=0.001 in the run" in _refusal(
+        killed, ["seed=1", "optimizer.lr=0.01"])
     stopped = _folder(tmp_path / "stopped", ["seed=1", "optimizer.lr=0.001"],
                       {"status": "interrupted", "overrides": ["seed=1", "optimizer.lr=0.001"]})
-    assert _refuse_explicit(stopped, "train", same) is None
-    assert "seed=1 in the run, not here" in _refuse_explicit(stopped, "train", ["optimizer.lr=0.001"])
+    assert _refusal(stopped, same) is None
+    assert "seed=1 in the run, not here" in _refusal(stopped, ["optimizer.lr=0.001"])
     no_checkpoint = _folder(tmp_path / "early", ["seed=1"], {"status": "interrupted", "overrides": ["seed=1"]},
                             checkpoint=False)
-    assert "already holds a run" in _refuse_explicit(no_checkpoint, "train", ["seed=1"])
+    assert "already holds a run" in _refusal(no_checkpoint, ["seed=1"])

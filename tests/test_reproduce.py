@@ -6,10 +6,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
 
 from reproduce import FIGURES  # noqa: E402
+
+pytestmark = pytest.mark.slow  # end-to-end runs (subprocesses); `make test-fast` skips them
 
 
 def test_reproduce_quick_writes_every_figure_and_results(tmp_path):

@@ -12,7 +12,7 @@ import pytest
 from omegaconf import OmegaConf
 
 from conftest import TINY, run_otm
-from otm.sweep import flatten, summarise
+from otm.commands.sweep import flatten, summarise
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -26,6 +26,7 @@ def _numbers(job_dir: Path) -> dict[str, float]:
     return flatten(json.loads((job_dir / "metrics.json").read_text()))
 
 
+@pytest.mark.slow
 def test_basic_sweep_summarises_every_job_and_lists_failures(workdir):
     """lr=-1 fails at start-up in both of its jobs; the other two still run and are summarised."""
     proc = run_otm(["train", "-m", *TINY, "optimizer.lr=1e-3,-1", "seed=0,1", "hydra.sweep.dir=sweep"], workdir,
@@ -51,10 +52,11 @@ def test_basic_sweep_summarises_every_job_and_lists_failures(workdir):
     row = next(ln for ln in md.splitlines() if ln.startswith("| 0.001 |"))
     assert f"| 2/2 | {mean:.4g} ± {std:.2g} |" in row
     assert next(ln for ln in md.splitlines() if ln.startswith("| -1 |")).startswith("| -1 | 0/2 | – |")
-    assert "| 2 | optimizer.lr=-1 seed=0 | failed | optimizer.lr=-1: must be > 0 |" in md
+    assert "| 2 | optimizer.lr=-1 seed=0 | failed | optimizer.lr=-1.0: must be > 0 |" in md
     assert (sweep / "summary.png").read_bytes()[:8] == PNG
 
 
+@pytest.mark.slow
 def test_joblib_sweep_runs_jobs_in_parallel_processes(workdir):
     proc = run_otm(["train", "-m", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", *TINY, "network.width=8,16",
                     "hydra.sweep.dir=sweep"], workdir)
@@ -69,6 +71,7 @@ def test_joblib_sweep_runs_jobs_in_parallel_processes(workdir):
     assert (sweep / "summary.png").read_bytes()[:8] == PNG
 
 
+@pytest.mark.slow
 def test_submitit_local_sweep(workdir):
     run_otm(["train", "-m", "hydra/launcher=submitit_local", "hydra.launcher.timeout_min=5", *TINY, "seed=0,1",
              "hydra.sweep.dir=sweep"], workdir)
@@ -79,9 +82,10 @@ def test_submitit_local_sweep(workdir):
     assert all((sweep / j / "checkpoint.pt").is_file() for j in ("0", "1"))
 
 
+@pytest.mark.slow
 def test_filter_sweep_flattens_nested_metrics(workdir):
-    run_otm(["filter", "-m", "model=s1_dynamic", "model.steps=2", "model.simulations=1", "model.n=128",
-             "model.iterations_first=20", "model.iterations=5", "optimizer.log_every=5", "seed=0,1",
+    run_otm(["filter", "-m", "model=s1_dynamic", "filter.steps=2", "filter.simulations=1", "filter.particles=128",
+             "filter.iterations_first=20", "optimizer.iterations=5", "optimizer.log_every=5", "seed=0,1",
              "hydra.sweep.dir=sweep"], workdir)
     rows = _rows(workdir / "sweep")
     assert len(rows) == 2
@@ -93,6 +97,7 @@ def test_filter_sweep_flattens_nested_metrics(workdir):
     assert "Key metric: `key_metric`" in md and "setups.unknown.ot_over_sir" in md
 
 
+@pytest.mark.slow
 def test_optuna_sweeper_minimises_the_returned_metric(workdir):
     run_otm(["train", "-m", "hydra/sweeper=otm_optuna", "hydra.sweeper.n_trials=2", *TINY,
              "hydra.sweep.dir=sweep"], workdir)
@@ -153,17 +158,17 @@ def test_flatten_keeps_numbers_only(value, expected):
 
 def test_a_job_that_raises_is_recorded_and_the_sweep_goes_on(tmp_path, monkeypatch, capsys):
     """Any error of a sweep job (here a simulated crash in seed 1) goes into its metrics.json and log."""
-    import otm.transport.run as run
+    import otm.commands.train as train
     from otm.cli import main
 
-    real = run.run_training
+    real = train.execute
 
-    def crash_on_seed_1(cfg, out_dir):
-        if cfg.seed == 1:
+    def crash_on_seed_1(settings, run, resume=False):
+        if settings.seed == 1:
             raise RuntimeError("simulated crash")
-        return real(cfg, out_dir)
+        return real(settings, run, resume)
 
-    monkeypatch.setattr(run, "run_training", crash_on_seed_1)
+    monkeypatch.setattr(train, "execute", crash_on_seed_1)
     sweep = tmp_path / "sweep"
     with pytest.raises(SystemExit) as stop:
         main(["train", "-m", *TINY, "seed=0,1,2", f"hydra.sweep.dir={sweep}"])

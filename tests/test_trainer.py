@@ -10,7 +10,8 @@ from otm.manifolds import SO3, Circle, Euclidean
 from otm.networks import Potential, VectorField
 from otm.transport.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from otm.transport.objective import dual_objective, inner_objective
-from otm.transport.trainer import OptimizerSettings, TrainData, Trainer, TrainingInterrupted
+from otm.settings import OptimizerSettings
+from otm.transport.trainer import TrainData, Trainer, TrainingInterrupted
 
 
 def make(m, seed=0, iterations=30, **kw):
@@ -83,7 +84,9 @@ def test_training_moves_the_objective_and_stays_finite():
     tr, data = make(m, iterations=40)
     hist = tr.fit(data, progress=False)
     assert len(hist.objective) == 8 and all(math.isfinite(v) for v in hist.objective)
+    # the weights left their (seeded) initial values and the objective changed with them
     assert not torch.equal(params(tr), params(make(m, iterations=40)[0]))
+    assert max(hist.objective) - min(hist.objective) > 1e-3, hist.objective
 
 
 def test_checkpoint_refuses_code_and_garbage(tmp_path):
@@ -121,7 +124,7 @@ def test_tail_average_is_the_mean_of_the_last_iterates():
 
 def test_selection_keeps_the_best_scoring_iterate(tmp_path):
     m = Circle()
-    tr, data = make(m, iterations=20, select_every=5, select_from=0.0)
+    tr, data = make(m, iterations=20)
     scores = iter([3.0, 1.0, 2.0, 5.0])
     snapshots = {}
 
@@ -129,7 +132,7 @@ def test_selection_keeps_the_best_scoring_iterate(tmp_path):
         snapshots[tr.iteration] = params(tr)
         return next(scores)
 
-    tr.fit(data, progress=False, score_fn=score, checkpoint_path=tmp_path / "c.pt")
+    tr.fit(data, progress=False, score_fn=score, score_every=5, score_from=0.0, checkpoint_path=tmp_path / "c.pt")
     assert tr.best["iteration"] == 10 and tr.best["score"] == 1.0
     phi, field = tr.selected_networks()
     kept = torch.cat([p.detach().flatten() for p in (*phi.parameters(), *field.parameters())])
@@ -163,3 +166,38 @@ def test_lipschitz_excess_matches_closed_form_on_circle():
         float(torch.relu(a * abs(math.cos(1.0)) - torch.tensor(math.pi)) ** 2), rel=1e-6)
     tr.phi = lambda z, y=None: 0.5 * torch.sin(z)  # |grad| <= 0.5 < pi: no penalty
     assert float(tr.lipschitz_excess(z, None, z, None)) == 0.0
+
+
+def test_lipschitz_penalty_regularises_the_phi_step_not_the_objective():
+    """phi steeper than the diameter allows: the penalty flattens it (the excess falls below an
+    unpenalised run's), while the J a step returns and the history records is the objective alone
+    (the first step's J is an unpenalised step's, bit for bit)."""
+    m = Circle()
+    runs = {}
+    for weight in (0.0, 10.0):
+        tr, data = make(m, iterations=20, lipschitz_penalty=weight, lr=1e-2, schedule="constant")
+        with torch.no_grad():
+            tr.phi.body.weights[-1].mul_(30.0)
+        runs[weight] = tr
+    plain, penalised = runs[0.0], runs[10.0]
+    start = float(penalised.lipschitz_excess(data.p, None, data.q, None).detach())
+    assert start > 1.0
+    assert torch.equal(plain.step(data), penalised.step(data))
+    assert not torch.equal(params(plain), params(penalised))
+    for _ in range(19):
+        plain.step(data)
+        penalised.step(data)
+    excess = {w: float(tr.lipschitz_excess(data.p, None, data.q, None).detach()) for w, tr in runs.items()}
+    assert excess[10.0] < 0.5 * min(start, excess[0.0]), (start, excess)
+    # the history holds the mean of the steps' J (log_every = 5), not the penalised loss
+    fresh, manual = (make(m, iterations=20, lipschitz_penalty=10.0)[0] for _ in range(2))
+    for tr in (fresh, manual):
+        with torch.no_grad():
+            tr.phi.body.weights[-1].mul_(30.0)
+    hist = fresh.fit(data, progress=False, until=5)
+    js = []
+    for _ in range(5):
+        js.append(manual.step(data))
+        manual.iteration += 1  # the learning-rate schedule's clock, as fit advances it
+    js = torch.stack(js)
+    assert hist.objective == [pytest.approx(float(js.mean()), rel=1e-6)]

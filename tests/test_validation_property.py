@@ -10,6 +10,7 @@ import contextlib
 import io
 import itertools
 
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -45,7 +46,7 @@ INVALID = {
     "eval.n": _ints_below(2),
     "eval.repeats": _ints_below(1),
     "optimizer.ema_decay": _floats_outside(0.0, 1.0, high_open=True),
-    "optimizer.select_from": _floats_outside(0.0, 1.0, high_open=False),
+    "eval.select_from": _floats_outside(0.0, 1.0, high_open=False),
     "optimizer.schedule": _words,
     "network.activation": _words,
     "device": _words,
@@ -57,6 +58,7 @@ _counter = itertools.count()
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
+@pytest.mark.slow
 def test_invalid_value_exits_2_naming_the_key(tmp_path, data):
     key = data.draw(st.sampled_from(sorted(INVALID)), label="key")
     value = data.draw(INVALID[key], label="value")

@@ -25,7 +25,8 @@ def _broadcast(value, dim: int, what: str) -> torch.Tensor:
     if t.numel() == 1:
         return t.expand(dim).clone()
     if t.numel() != dim:
-        raise ValueError(f"{what}: expected 1 or {dim} numbers, got {t.numel()}")
+        raise ValueError(f"{what}: expected {'1 number' if dim == 1 else f'1 or {dim} numbers'} for this "
+                         f"manifold, got {t.numel()}")
     return t
 
 

@@ -7,7 +7,7 @@ prior particles, SIR on the same particles, and an exact reference posterior.
 
 Dynamic mode (model s1_dynamic): the sequential OT filter of Al-Jarrah et al. (2023) next to
 EnKF and SIR on the same simulated truths and observations, with the MSE of f(theta) = d(theta, 0)
-against time averaged over ``model.simulations`` runs, for each setup of ``model.u_filter``.
+against time averaged over ``filter.simulations`` runs, for each setup of ``filter.u_assumed``.
 """
 
 from __future__ import annotations
@@ -19,15 +19,13 @@ import threading
 import time
 import zlib
 from contextlib import contextmanager
-from dataclasses import dataclass, replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from otm.config import (parse_compile, parse_network, parse_title, parse_optimizer, parse_run,
-                        require, to_container, _float, _int)
 from otm.filtering.conditional import ConditionalMap, joint_training_data
 from otm.filtering.enkf import enkf_update_manifold
 from otm.filtering.exact import (_orthonormal_frame, _rotations_from_column, grid_posterior_s1,
@@ -38,27 +36,15 @@ from otm.filtering.sir import sir_update
 from otm.manifolds import build_manifold
 from otm.manifolds.circle import TWO_PI, angle_diff, wrap_angle
 from otm.metrics import energy_distance, noise_floor
-from otm.networks import Potential, VectorField
-from otm.transport.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from otm.networks import build_networks
+from otm.rundir import HISTORY, RunDir
+from otm.settings import FilterConfig, require, resolve_device
+from otm.transport.checkpoint import (CheckpointError, check_compatible, load_checkpoint, restore_trainer,
+                                      save_checkpoint)
 from otm.transport.compiled import resolve_compile
-from otm.transport.run import check_compatible
 from otm.transport.trainer import Trainer, TrainData, TrainingInterrupted
 
 log = logging.getLogger(__name__)
-
-CHECKPOINT = "checkpoint.pt"
-
-#: sensor name -> the manifold it lives on
-SENSOR_MANIFOLD = {"circle_range": "s1", "pose_range": "se2", "rotation": "so3",
-                   "linear_gaussian": "euclidean"}
-_COMMON = {"name", "manifold", "mode", "sensor", "noise_std", "y", "n", "iterations", "batch_size", "ema_decay"}
-_SENSOR_KEYS = {"circle_range": {"ell"}, "pose_range": {"x_low", "x_high"}, "rotation": set(),
-                "linear_gaussian": {"m0", "P0", "H"}}
-_MODE_KEYS = {"static": {"n_train", "exact", "plot_components"},
-              "dynamic": {"process_std", "u_true", "u_filter", "steps", "simulations",
-                          "iterations_first", "warm_start", "lr_warm", "obs_per_particle"}}
-_EXACT_KEYS = {"circle_range": ("n_grid",), "pose_range": ("nx", "ntheta"), "rotation": ("n",),
-               "linear_gaussian": ("n",)}
 
 
 def _sub_seed(seed: int, *tags) -> int:
@@ -85,168 +71,63 @@ def _matrix(value, key: str, shape: tuple[int | None, int | None]) -> torch.Tens
     return t
 
 
-@dataclass
-class Settings:
-    """The validated model group."""
+def build_sensor(cfg: FilterConfig, dim: int):
+    """The observation model of ``cfg.model`` (its keys checked against the manifold's dimension)."""
+    mc = cfg.model
+    if mc.sensor == "circle_range":
+        return CircleRangeSensor(ell=float(mc.ell), noise_std=float(mc.noise_std))
+    if mc.sensor == "pose_range":
+        return PoseRangeSensor(noise_std=float(mc.noise_std), x_low=float(mc.x_low), x_high=float(mc.x_high))
+    if mc.sensor == "rotation":
+        return RotationSensor(noise_std=float(mc.noise_std))
+    m0 = mc.m0
+    require(isinstance(m0, (list, tuple)) and len(m0) == dim and all(_number(v) for v in m0), "model.m0", m0,
+            f"must be a list of {dim} numbers (manifold.dim={dim})")
+    p0 = _matrix(mc.P0, "model.P0", (dim, dim))
+    require(bool(torch.allclose(p0, p0.T)) and bool((torch.linalg.eigvalsh(p0) > 0).all()), "model.P0",
+            mc.P0, "must be symmetric positive definite")
+    h = _matrix(mc.H, "model.H", (None, dim))
+    return LinearGaussian(m0=list(m0), P0=p0.tolist(), H=h.tolist(), noise_std=float(mc.noise_std))
 
-    name: str
-    mode: str
-    sensor: str
-    n: int
-    iterations: int
-    y: torch.Tensor | None = None
-    n_train: int = 0
-    exact: dict | None = None
-    plot_components: list | None = None
-    process_std: float = 0.1
-    u_true: float = 0.0
-    u_filter: dict | None = None
-    steps: int = 0
-    simulations: int = 0
-    iterations_first: int = 0
-    warm_start: bool = True
-    lr_warm: float = 0.0
-    obs_per_particle: int = 1
+
+def _observation_setting(y, m: int) -> torch.Tensor | None:
+    """model.y as a tensor (m,), checked against the sensor's observation dimension."""
+    if y is None:
+        return None
+    if _number(y) and m == 1:
+        y = [y]
+    require(isinstance(y, (list, tuple)) and all(_number(v) for v in y), "model.y", y,
+            f"must be null or a list of {m} numbers (this model observes {m} value(s))")
+    require(len(y) == m, "model.y", y, f"must have length {m} (the model's observation dimension), got {len(y)}")
+    return torch.tensor([float(v) for v in y])
 
 
 class FilterExperiment:
-    """Everything `otm filter` builds from one validated config."""
+    """The manifold, model, device and observation of one `otm filter` run."""
 
-    def __init__(self, cfg):
-        c = to_container(cfg)
-        self.cfg = c
-        self.seed, device, name, params = parse_run(c)
-        self.device = torch.device(device)
-        mc = c.get("model")
-        require(isinstance(mc, dict), "model", mc, "pick a model: model=s1_static (see conf/model/)")
-        require(mc.get("manifold") == name, "model.manifold", mc.get("manifold"),
-                f"this model is for another manifold than manifold={name}; drop the manifold override "
-                f"(the model picks its own)")
-        sensor = mc.get("sensor")
-        require(sensor in SENSOR_MANIFOLD, "model.sensor", sensor, f"allowed: {', '.join(SENSOR_MANIFOLD)}")
-        require(SENSOR_MANIFOLD[sensor] == name, "model.sensor", sensor,
-                f"lives on manifold {SENSOR_MANIFOLD[sensor]}, not {name}")
-        mode = mc.get("mode")
-        require(mode in _MODE_KEYS, "model.mode", mode, "allowed: static, dynamic")
-        known = _COMMON | _SENSOR_KEYS[sensor] | _MODE_KEYS[mode]
-        for k in mc:
-            require(k in known, f"model.{k}", mc[k], f"unknown key for a {mode} {sensor} model, "
-                    f"allowed: {', '.join(sorted(known))}")
-        self.manifold = build_manifold(name, **params)
-        self.model = self._build_model(mc, sensor, name, params)
-        self.net = parse_network(c["network"])
-        self.opt = parse_optimizer(c["optimizer"])
-        self.threads = _int(c, "threads", "", 0)
-        self.checkpoint_every = _int(c, "checkpoint_every", "", 0)
-        ev = c.get("eval") or {}
-        self.repeats = _int(ev, "repeats", "eval.", 1)
-        self.mode_radius = _float(ev, "mode_radius", "eval.", positive=True)
-        self.monitor_every = _int(ev, "every", "eval.", 0)
-        self.title = parse_title(c)
-        self.s = self._parse_settings(mc, mode, sensor)
-        s = self.s
+    def __init__(self, settings: FilterConfig):
+        self.cfg = settings
+        self.seed = settings.seed
+        self.device = torch.device(resolve_device(settings.device))
+        self.manifold = build_manifold(settings.manifold.name, **settings.manifold.params())
+        self.model = build_sensor(settings, getattr(self.manifold, "dim", 1))
+        self.y = _observation_setting(settings.model.y, self.model.obs_dim)
+        self.opt = settings.optimizer
+        f = settings.filter
         # the trainings of one process share the compiled steps: a dynamic run counts all its steps
-        total = (s.iterations_first + (s.steps - 1) * (s.iterations if s.warm_start else s.iterations_first)
-                 if mode == "dynamic" else self.opt.iterations)
-        self.compile = resolve_compile(parse_compile(c), total)
-
-    # ---- validation ---------------------------------------------------------------------
-
-    def _build_model(self, mc: dict, sensor: str, manifold_name: str, params: dict):
-        noise = _float(mc, "noise_std", "model.", positive=True)
-        if sensor == "circle_range":
-            ell = _float(mc, "ell", "model.")
-            require(0.0 <= ell < 1.0, "model.ell", ell, "must lie in [0, 1) (the robot is inside the unit room)")
-            return CircleRangeSensor(ell=ell, noise_std=noise)
-        if sensor == "pose_range":
-            lo, hi = _float(mc, "x_low", "model."), _float(mc, "x_high", "model.")
-            require(-1.0 <= lo < hi <= 1.0, "model.x_high", hi, f"need -1 <= x_low={lo} < x_high <= 1 (inside the room)")
-            return PoseRangeSensor(noise_std=noise, x_low=lo, x_high=hi)
-        if sensor == "rotation":
-            return RotationSensor(noise_std=noise)
-        d = params.get("dim", 1)
-        m0 = mc.get("m0")
-        require(isinstance(m0, (list, tuple)) and len(m0) == d and all(_number(v) for v in m0), "model.m0", m0,
-                f"must be a list of {d} numbers (manifold.dim={d})")
-        p0 = _matrix(mc.get("P0"), "model.P0", (d, d))
-        require(bool(torch.allclose(p0, p0.T)) and bool((torch.linalg.eigvalsh(p0) > 0).all()), "model.P0",
-                mc.get("P0"), "must be symmetric positive definite")
-        h = _matrix(mc.get("H"), "model.H", (None, d))
-        return LinearGaussian(m0=m0, P0=p0.tolist(), H=h.tolist(), noise_std=noise)
-
-    def _parse_settings(self, mc: dict, mode: str, sensor: str) -> Settings:
-        m = self.model.obs_dim
-        s = Settings(name=str(mc.get("name")), mode=mode, sensor=sensor, n=_int(mc, "n", "model.", 2),
-                     iterations=_int(mc, "iterations", "model.", 1))
-        y = mc.get("y")
-        if y is not None:
-            if _number(y) and m == 1:
-                y = [y]
-            require(isinstance(y, (list, tuple)) and all(_number(v) for v in y), "model.y", y,
-                    f"must be null or a list of {m} numbers (this model observes {m} value(s))")
-            require(len(y) == m, "model.y", y, f"must have length {m} (the model's observation dimension), "
-                    f"got {len(y)}")
-            s.y = torch.tensor([float(v) for v in y])
-        if mode == "static":
-            s.n_train = _int(mc, "n_train", "model.", 2)
-            for key in ("batch_size", "phi_batch_size"):
-                require(getattr(self.opt, key) <= s.n_train, f"optimizer.{key}", getattr(self.opt, key),
-                        f"must be <= model.n_train={s.n_train}")
-            ex = mc.get("exact")
-            require(isinstance(ex, dict), "model.exact", ex, f"must hold {', '.join(_EXACT_KEYS[sensor])}")
-            for k in ex:
-                require(k in _EXACT_KEYS[sensor], f"model.exact.{k}", ex[k],
-                        f"unknown key, allowed: {', '.join(_EXACT_KEYS[sensor])}")
-            s.exact = {k: _int(ex, k, "model.exact.", 2) for k in _EXACT_KEYS[sensor]}
-            pc = mc.get("plot_components")
-            if pc is not None:
-                ok = isinstance(pc, list) and len(pc) >= 1 and all(
-                    isinstance(ij, list) and len(ij) == 2 and all(isinstance(v, int) and 0 <= v < 3 for v in ij)
-                    for ij in pc)
-                require(ok and sensor == "rotation", "model.plot_components", pc,
-                        "a list of [row, column] pairs in 0..2 (SO(3) models only)")
-                s.plot_components = [tuple(ij) for ij in pc]
-            return s
-        require(sensor == "circle_range", "model.sensor", sensor, "dynamic mode is implemented for circle_range")
-        require(s.y is None, "model.y", mc.get("y"),
-                "must be null in dynamic mode (every simulation draws its own truth and observations)")
-        for key in ("batch_size", "phi_batch_size"):
-            require(getattr(self.opt, key) <= s.n, f"optimizer.{key}", getattr(self.opt, key),
-                    f"must be <= model.n={s.n} (the particles are the training samples)")
-        s.process_std = _float(mc, "process_std", "model.", positive=True)
-        s.u_true = _float(mc, "u_true", "model.")
-        uf = mc.get("u_filter")
-        require(isinstance(uf, dict) and len(uf) > 0 and all(_number(v) for v in uf.values()), "model.u_filter",
-                uf, "must map setup names to the velocity the filters assume, e.g. {known: 0.1, unknown: 0.0}")
-        for k in uf:
-            require(isinstance(k, str) and k.isidentifier(), "model.u_filter", uf,
-                    f"setup name {k!r} must be an identifier (letters, digits, _)")
-        s.u_filter = {k: float(v) for k, v in uf.items()}
-        s.steps = _int(mc, "steps", "model.", 1)
-        s.simulations = _int(mc, "simulations", "model.", 1)
-        s.iterations_first = _int(mc, "iterations_first", "model.", 1)
-        ws = mc.get("warm_start")
-        require(isinstance(ws, bool), "model.warm_start", ws, "must be true or false")
-        s.warm_start = ws
-        s.lr_warm = _float(mc, "lr_warm", "model.", positive=True)
-        s.obs_per_particle = _int(mc, "obs_per_particle", "model.", 1)
-        return s
-
-    # ---- building -----------------------------------------------------------------------
+        later = self.opt.iterations if f.warm_start else f.iterations_first
+        total = f.iterations_first + (f.steps - 1) * later if settings.dynamic else self.opt.iterations
+        self.compile = resolve_compile(settings.compile, total)
 
     def networks(self, seed: int, runs: int = 1):
         """Fresh seeded conditional networks (phi, U) on the device, ``runs`` of them stacked."""
-        torch.manual_seed(seed)
-        kw = self.net.body_kwargs()
-        cond = self.model.obs_dim
-        phi = Potential(self.manifold, cond_dim=cond, runs=runs, **kw).to(self.device)
-        field = VectorField(self.manifold, cond_dim=cond, runs=runs, **kw).to(self.device)
-        return phi, field
+        return build_networks(self.manifold, self.cfg.network, seed, self.device, cond_dim=self.model.obs_dim,
+                              runs=runs)
 
     def meta(self) -> dict:
-        return {"manifold": self.manifold.name, "network": dict(self.cfg["network"]),
+        return {"manifold": self.manifold.name, "network": asdict(self.cfg.network),
                 "embed_dim": self.manifold.embed_dim, "tangent_dim": self.manifold.tangent_dim,
-                "cond_dim": self.model.obs_dim, "mode": self.s.mode, "model": self.s.name}
+                "cond_dim": self.model.obs_dim, "mode": self.cfg.model.mode, "model": self.cfg.model.name}
 
     def to_device(self, data: TrainData) -> TrainData:
         dev = self.device
@@ -334,8 +215,8 @@ def _catch_signals():
 
 def _observation(exp: FilterExperiment):
     """(y (m,), x_true (point) or None): model.y, or an observation of a true state drawn from the prior."""
-    if exp.s.y is not None:
-        return exp.s.y, None
+    if exp.y is not None:
+        return exp.y, None
     g = _generator(exp.seed, "truth")
     x_true = exp.model.sample_prior(1, g)
     return exp.model.observe(x_true, g)[0], x_true[0]
@@ -343,7 +224,8 @@ def _observation(exp: FilterExperiment):
 
 def _exact_reference(exp: FilterExperiment, y: torch.Tensor):
     """(points, weights, resampler, extra metrics) of the exact posterior."""
-    model, ex, sensor = exp.model, exp.s.exact, exp.s.sensor
+    model, ex, sensor = exp.model, exp.cfg.model.exact, exp.cfg.model.sensor
+    n = exp.cfg.filter.particles
     if sensor == "circle_range":
         pts, w = grid_posterior_s1(model, y, ex["n_grid"])
         return pts, w, _weighted_resampler(pts, w, _s1_jitter(ex["n_grid"])), {}
@@ -353,8 +235,9 @@ def _exact_reference(exp: FilterExperiment, y: torch.Tensor):
         return pts, w, _weighted_resampler(pts, w, _se2_jitter(dx, ex["ntheta"])), {}
     if sensor == "rotation":
         pts, w, ess = sample_posterior_so3(model, y, ex["n"], _generator(exp.seed, "exact"))
-        if ess < 20 * exp.s.n:
-            log.warning("SO(3) exact reference: ESS %.0f is small next to n=%d; raise model.exact.n", ess, exp.s.n)
+        if ess < 20 * n:
+            log.warning("SO(3) exact reference: ESS %.0f is small next to filter.particles=%d; raise model.exact.n",
+                        ess, n)
         return pts, w, _weighted_resampler(pts, w), {"exact_ess": ess, "exact_proposals": ex["n"]}
     mean, cov = model.kalman_posterior(y)
     g = _generator(exp.seed, "exact")
@@ -382,24 +265,23 @@ def _stability(monitored: list[dict]) -> dict:
     return out
 
 
-def run_static(exp: FilterExperiment, out_dir: Path) -> dict:
-    model, m, s = exp.model, exp.manifold, exp.s
+def run_static(exp: FilterExperiment, run: RunDir, resume: bool = False) -> dict:
+    """The static example in ``run``: the conditional map, SIR and the exact posterior at one observation."""
+    model, m, cfg = exp.model, exp.manifold, exp.cfg
+    s, n, repeats = cfg.model, cfg.filter.particles, cfg.eval.repeats
+    out_dir = run.path
     y, x_true = _observation(exp)
-    prior = model.sample_prior(s.n, _generator(exp.seed, "particles"))
-    data = joint_training_data(model, s.n_train, _generator(exp.seed, "train"))
+    prior = model.sample_prior(n, _generator(exp.seed, "particles"))
+    data = joint_training_data(model, cfg.data.n_train, _generator(exp.seed, "train"))
 
     phi, field = exp.networks(exp.seed)
     for net in (phi, field):
         net.standardise_condition(data.p_cond)
     trainer = Trainer(m, phi, field, exp.opt, seed=exp.seed, device=exp.device, compile=exp.compile)
     trainer.meta = exp.meta()
-    ckpt = out_dir / CHECKPOINT
-    if exp.cfg.get("resume"):
-        state = load_checkpoint(ckpt, map_location=exp.device)
-        check_compatible(state.get("meta", {}), trainer.meta, ckpt)
-        if "trainer" not in state:
-            raise CheckpointError(f"{ckpt}: holds no trained networks")
-        trainer.load_state_dict(state["trainer"])
+    ckpt = run.checkpoint
+    if resume:
+        restore_trainer(trainer, ckpt, map_location=exp.device)
         log.info("resumed from %s at iteration %d", ckpt, trainer.iteration)
     log.info("%s: y = %s%s; training the conditional map on %s, %d iterations", s.name,
              [round(v, 4) for v in y.tolist()], "" if x_true is None else f" (true state {x_true.tolist()})",
@@ -409,9 +291,9 @@ def run_static(exp: FilterExperiment, out_dir: Path) -> dict:
     # the same points and one energy distance's +-70% scatter is averaged down
     exact, exact_w, ref, extra = _exact_reference(exp, y)
     g = _generator(exp.seed, "eval")
-    priors = [prior] + [model.sample_prior(s.n, g) for _ in range(exp.repeats - 1)]
-    refs = [ref(s.n, g) for _ in range(exp.repeats)]
-    floor = noise_floor(m, lambda k: ref(k, g), s.n, exp.repeats)
+    priors = [prior] + [model.sample_prior(n, g) for _ in range(repeats - 1)]
+    refs = [ref(n, g) for _ in range(repeats)]
+    floor = noise_floor(m, lambda k: ref(k, g), n, repeats)
 
     def ed_ratio(samples: list[torch.Tensor]) -> tuple[float, float]:
         ed = sum(energy_distance(m, a, b) for a, b in zip(samples, refs)) / len(refs)
@@ -421,9 +303,9 @@ def run_static(exp: FilterExperiment, out_dir: Path) -> dict:
         cm = ConditionalMap.from_trainer(trainer_)
         return [cm.apply(p.to(exp.device), y.to(exp.device)).cpu() for p in priors]
 
-    hist_path = out_dir / "history.json"
+    hist_path = run.file(HISTORY)
     monitored: list[dict] = []
-    if exp.cfg.get("resume") and hist_path.exists():
+    if resume and hist_path.exists():
         monitored = [h for h in json.loads(hist_path.read_text()).get("monitor", [])
                      if h["iteration"] <= trainer.iteration]
 
@@ -431,12 +313,12 @@ def run_static(exp: FilterExperiment, out_dir: Path) -> dict:
         _, ratio = ed_ratio(apply_map(tr))
         obj = tr.history.objective[-1] if tr.history.objective else None
         monitored.append({"iteration": tr.iteration, "objective": obj, "ed_ot_ratio": ratio})
-        hist_path.write_text(json.dumps({"iteration": tr.history.iterations, "objective": tr.history.objective,
-                                         "monitor": monitored}) + "\n")
+        run.write_json(HISTORY, {"iteration": tr.history.iterations, "objective": tr.history.objective,
+                                 "monitor": monitored})
 
     t0 = time.perf_counter()
-    trainer.fit(exp.to_device(data), checkpoint_path=ckpt, checkpoint_every=exp.checkpoint_every,
-                monitor=monitor, monitor_every=exp.monitor_every)
+    trainer.fit(exp.to_device(data), checkpoint_path=ckpt, checkpoint_every=cfg.checkpoint_every,
+                monitor=monitor, monitor_every=cfg.eval.every)
     wall = time.perf_counter() - t0
 
     ots = apply_map(trainer)
@@ -446,7 +328,7 @@ def run_static(exp: FilterExperiment, out_dir: Path) -> dict:
     sir = sirs[0]
 
     numbers = {"model": s.name, "manifold": m.name, "y": y.tolist(),
-               "x_true": None if x_true is None else x_true.tolist(), "n": s.n, "eval_repeats": exp.repeats}
+               "x_true": None if x_true is None else x_true.tolist(), "particles": n, "eval_repeats": repeats}
     for key, pts in (("ot", ots), ("sir", sirs), ("prior", priors)):
         numbers[f"ed_{key}"], numbers[f"ed_{key}_ratio"] = ed_ratio(pts)
     numbers["ed_floor"] = floor
@@ -460,7 +342,7 @@ def run_static(exp: FilterExperiment, out_dir: Path) -> dict:
         modes = consistent_rotations(y)
         numbers["consistent_rotations"] = modes.tolist()
     if modes is not None:
-        r = exp.mode_radius
+        r = cfg.eval.mode_radius
         numbers["mode_radius"] = r
         numbers["mode_mass"] = {"ot": _mode_masses(m, ot, modes, r), "sir": _mode_masses(m, sir, modes, r),
                                 "exact": _mode_masses(m, exact, modes, r, exact_w)}
@@ -478,24 +360,23 @@ def run_static(exp: FilterExperiment, out_dir: Path) -> dict:
     if x_true is not None:
         arrays["x_true"] = _native(x_true)
     np.savez(out_dir / "posterior.npz", **arrays)
-    (out_dir / "metrics.json").write_text(json.dumps(numbers, indent=2) + "\n")
-    hist_path.write_text(json.dumps({"iteration": trainer.history.iterations, "objective": trainer.history.objective,
-                                     "monitor": monitored}) + "\n")
+    run.write_json(HISTORY, {"iteration": trainer.history.iterations, "objective": trainer.history.objective,
+                             "monitor": monitored})
 
     from otm.plots import filtering as fplots
 
     if s.sensor == "circle_range":
-        fplots.plot_s1_static(out_dir, model.ell, arrays, modes, s.exact["n_grid"], title=exp.title or "S1")
+        fplots.plot_s1_static(out_dir, model.ell, arrays, modes, s.exact["n_grid"], title=cfg.title or "S1")
     elif s.sensor == "pose_range":
         h_true = None if x_true is None else float(model.h(x_true[None])[0, 0])
         fplots.plot_se2_static(out_dir, arrays, _native(model.h(prior)[:, 0]), _native(model.h(ot)[:, 0]), h_true,
-                               title=exp.title or "SE(2)")
+                               title=cfg.title or "SE(2)")
     elif s.sensor == "rotation":
-        fplots.plot_so3_static(out_dir, arrays, _native(modes), s.plot_components or [(1, 1), (1, 2), (2, 1)],
-                               title=exp.title or "SO(3)")
+        fplots.plot_so3_static(out_dir, arrays, _native(modes), [tuple(ij) for ij in s.plot_components or [(1, 1), (1, 2), (2, 1)]],
+                               title=cfg.title or "SO(3)")
     elif s.sensor == "linear_gaussian" and m.dim == 1:
         fplots.plot_linear_gaussian(out_dir, arrays, extra["exact_mean"][0], extra["exact_cov"][0][0],
-                                    title=exp.title or "R^1")
+                                    title=cfg.title or "R^1")
     log.info("energy distance / floor to the exact posterior: OT %.2f, SIR %.2f (prior %.2f)%s",
              numbers["ed_ot_ratio"], numbers["ed_sir_ratio"], numbers["ed_prior_ratio"],
              "" if modes is None else f"; mode masses OT {numbers['mode_mass']['ot']}, "
@@ -523,7 +404,7 @@ def _train_step(exp: FilterExperiment, phi, field, x: torch.Tensor, iterations: 
     g = torch.Generator().manual_seed(seed)
     # each particle with obs_per_particle independent observations: with one, phi can fit the
     # particular noise draws of the 1000 pairs and the map over-contracts the particles
-    x = x.repeat(1, exp.s.obs_per_particle)
+    x = x.repeat(1, exp.cfg.filter.obs_per_particle)
     y = exp.model.observe(x, g)
     if fresh:
         for net in (phi, field):
@@ -535,7 +416,7 @@ def _train_step(exp: FilterExperiment, phi, field, x: torch.Tensor, iterations: 
     if not fresh:
         # a fresh Adam's first steps move every weight by ~lr whatever its gradient; at the first
         # step's lr that shakes a fitted map more than one step's new observation moves it
-        lr = exp.s.lr_warm
+        lr = exp.cfg.filter.lr_warm
         opt = replace(opt, lr=lr, lr_final=min(opt.lr_final, lr))
     trainer = Trainer(exp.manifold, phi, field, opt, seed=seed, device=exp.device, compile=exp.compile)
     trainer.fit(data, progress=False)
@@ -554,7 +435,7 @@ def _quiet(name: str):
         logger.setLevel(old)
 
 
-def simulate(exp: FilterExperiment, u_filter: float, sims: list[int], stop: _StopFlag | None = None,
+def simulate(exp: FilterExperiment, u_assumed: float, sims: list[int], stop: _StopFlag | None = None,
              desc: str = "") -> tuple[dict, list[dict]]:
     """Simulations ``sims`` side by side: (seconds per filter, one result per simulation).
 
@@ -562,43 +443,43 @@ def simulate(exp: FilterExperiment, u_filter: float, sims: list[int], stop: _Sto
     their squared errors (steps,).
 
     Every filter starts from the same prior particles and sees the same observations; the truth
-    moves with ``model.u_true``, the filters propagate with ``u_filter``. Truths, particles, EnKF
+    moves with ``model.u_true``, the filters propagate with ``u_assumed``. Truths, particles, EnKF
     and SIR draw from per-simulation generators, so they do not depend on which simulations run
     together. The OT filter trains the conditional maps of all the simulations at every step as
     one stacked network (each simulation its own weights, on its own particles paired with
-    simulated observations), warm-started from the previous step (``model.warm_start``), and
+    simulated observations), warm-started from the previous step (``filter.warm_start``), and
     applies each at its simulation's real observation.
     """
-    s, model = exp.s, exp.model
+    model, f, mc = exp.model, exp.cfg.filter, exp.cfg.model
     k_sims = len(sims)
     truth, obs, theta0 = [], [], []
     for sim in sims:
         gt = _generator(exp.seed, "truth", sim)
         th0 = float(model.sample_prior(1, gt)[0])
-        tr, ob = CircleDynamics(s.u_true, s.process_std).simulate(th0, s.steps, model, gt)
+        tr, ob = CircleDynamics(mc.u_true, mc.process_std).simulate(th0, f.steps, model, gt)
         truth.append(tr)
         obs.append(ob)
         theta0.append(th0)
     truth, obs = torch.stack(truth), torch.stack(obs)  # (K, steps), (K, steps, m)
-    filt = CircleDynamics(u_filter, s.process_std)
-    x0 = torch.stack([model.sample_prior(s.n, _generator(exp.seed, "particles", sim)) for sim in sims])
+    filt = CircleDynamics(u_assumed, mc.process_std)
+    x0 = torch.stack([model.sample_prior(f.particles, _generator(exp.seed, "particles", sim)) for sim in sims])
     x = {k: x0.clone() for k in FILTERS}
     gens = {k: [_generator(exp.seed, k, sim) for sim in sims] for k in FILTERS}
     traj = {k: [x0.clone()] for k in FILTERS}
-    sq_err = {k: torch.zeros(k_sims, s.steps, dtype=torch.float64) for k in FILTERS}
+    sq_err = {k: torch.zeros(k_sims, f.steps, dtype=torch.float64) for k in FILTERS}
     f_true = _f_origin(truth)
     phi = field = None
     tag = tuple(sims)
     seconds = dict.fromkeys(FILTERS, 0.0)  # analysis-step time of each filter, all simulations
     with _quiet("otm.transport.trainer"):
-        for t in tqdm(range(s.steps), desc=desc or "filter", unit="step", dynamic_ncols=True, leave=False):
+        for t in tqdm(range(f.steps), desc=desc or "filter", unit="step", dynamic_ncols=True, leave=False):
             for k in FILTERS:
                 x[k] = torch.stack([filt.propagate(x[k][i], gens[k][i]) for i in range(k_sims)])
             t0 = time.perf_counter()
-            fresh = phi is None or not s.warm_start
+            fresh = phi is None or not f.warm_start
             if fresh:
                 phi, field = exp.networks(_sub_seed(exp.seed, "networks", *tag, t), runs=k_sims)
-            iters = s.iterations_first if fresh else s.iterations
+            iters = f.iterations_first if fresh else exp.opt.iterations
             trainer = _train_step(exp, phi, field, x["ot"], iters, _sub_seed(exp.seed, "train", *tag, t), fresh)
             x["ot"] = ConditionalMap.from_trainer(trainer).apply(x["ot"].to(exp.device),
                                                                  obs[:, t].to(exp.device)).cpu()
@@ -619,7 +500,7 @@ def simulate(exp: FilterExperiment, u_filter: float, sims: list[int], stop: _Sto
             if stop is not None and stop.signum is not None:
                 raise TrainingInterrupted(t, stop.signum)
     traj = {k: torch.stack(v, dim=1) for k, v in traj.items()}  # (K, steps + 1, n)
-    log.info("analysis steps, %d simulations x %d steps: %s", k_sims, s.steps,
+    log.info("analysis steps, %d simulations x %d steps: %s", k_sims, f.steps,
              ", ".join(f"{k} {v:.1f} s" for k, v in seconds.items()))
     results = [{"truth": torch.cat([torch.tensor([theta0[i]]), truth[i]]), "obs": obs[i, :, 0],
                 **{f"traj_{k}": traj[k][i] for k in FILTERS},
@@ -627,39 +508,42 @@ def simulate(exp: FilterExperiment, u_filter: float, sims: list[int], stop: _Sto
     return seconds, results
 
 
-def run_dynamic(exp: FilterExperiment, out_dir: Path) -> dict:
-    s = exp.s
-    ckpt = out_dir / CHECKPOINT
+def run_dynamic(exp: FilterExperiment, run: RunDir, resume: bool = False) -> dict:
+    """The sequential filters in ``run``: every setup of ``filter.u_assumed``, ``filter.simulations`` each."""
+    cfg, f, mc = exp.cfg, exp.cfg.filter, exp.cfg.model
+    out_dir = run.path
+    ckpt = run.checkpoint
     # everything the finished simulations depend on; more simulations or other setups may be added
-    model_cfg = {k: v for k, v in exp.cfg["model"].items() if k not in ("simulations", "u_filter")}
-    meta = {**exp.meta(), "seed": exp.seed, "model_config": model_cfg, "optimizer": dict(exp.cfg["optimizer"])}
-    done: dict = {name: {} for name in s.u_filter}   # setup -> {sim index (str): results}
-    if exp.cfg.get("resume"):
+    schedule = {k: v for k, v in asdict(f).items() if k not in ("simulations", "u_assumed")}
+    meta = {**exp.meta(), "seed": exp.seed, "model_config": asdict(mc), "filter": schedule,
+            "optimizer": asdict(cfg.optimizer)}
+    done: dict = {name: {} for name in f.u_assumed}   # setup -> {sim index (str): results}
+    if resume:
         state = load_checkpoint(ckpt)
         check_compatible(state.get("meta", {}), meta, ckpt)
         if "dynamic" not in state:
             raise CheckpointError(f"{ckpt}: holds no dynamic-filter results")
         for name, sims in state["dynamic"].items():
-            if name in done and state.get("u_filter", {}).get(name) == s.u_filter[name]:
-                done[name] = {k: v for k, v in sims.items() if int(k) < s.simulations}
+            if name in done and state.get("u_assumed", {}).get(name) == f.u_assumed[name]:
+                done[name] = {k: v for k, v in sims.items() if int(k) < f.simulations}
         log.info("resumed from %s: %s simulations done", ckpt, {k: len(v) for k, v in done.items()})
 
     def save():
-        save_checkpoint(ckpt, {"meta": meta, "u_filter": dict(s.u_filter), "dynamic": done})
+        save_checkpoint(ckpt, {"meta": meta, "u_assumed": dict(f.u_assumed), "dynamic": done})
 
     t0 = time.perf_counter()
     wall: dict = {}
     filter_time: dict = {}
     with _catch_signals() as stop:
-        for j, (name, u) in enumerate(s.u_filter.items()):
-            todo = [sim for sim in range(s.simulations) if str(sim) not in done[name]]
+        for j, (name, u) in enumerate(f.u_assumed.items()):
+            todo = [sim for sim in range(f.simulations) if str(sim) not in done[name]]
             if not todo:
                 continue
-            log.info("setup %s (u_filter=%g, u_true=%g): %d simulations side by side [%d/%d]", name, u, s.u_true,
-                     len(todo), j + 1, len(s.u_filter))
+            log.info("setup %s (u_assumed=%g, u_true=%g): %d simulations side by side [%d/%d]", name, u,
+                     mc.u_true, len(todo), j + 1, len(f.u_assumed))
             t_setup = time.perf_counter()
             try:
-                seconds, results = simulate(exp, u, todo, stop, desc=f"{name} [{j + 1}/{len(s.u_filter)}]")
+                seconds, results = simulate(exp, u, todo, stop, desc=f"{name} [{j + 1}/{len(f.u_assumed)}]")
             except TrainingInterrupted:
                 save()  # the finished setups; this one starts again on resume
                 raise
@@ -671,17 +555,17 @@ def run_dynamic(exp: FilterExperiment, out_dir: Path) -> dict:
             save()
     wall_total = time.perf_counter() - t0
 
-    numbers: dict = {"model": s.name, "manifold": exp.manifold.name, "steps": s.steps, "n": s.n,
-                     "simulations": s.simulations, "u_true": s.u_true, "process_std": s.process_std,
+    numbers: dict = {"model": mc.name, "manifold": exp.manifold.name, "steps": f.steps, "particles": f.particles,
+                     "simulations": f.simulations, "u_true": mc.u_true, "process_std": mc.process_std,
                      "noise_std": exp.model.noise_std, "ell": exp.model.ell, "seed": exp.seed,
-                     "iterations_first": s.iterations_first, "iterations": s.iterations, "lr_warm": s.lr_warm,
-                     "warm_start": s.warm_start, "wall_time_s": wall_total, "setups": {}}
-    arrays: dict = {"time": np.arange(s.steps + 1)}
-    for name, u in s.u_filter.items():
-        sims = [done[name][str(i)] for i in range(s.simulations)]
+                     "iterations_first": f.iterations_first, "iterations": cfg.optimizer.iterations,
+                     "lr_warm": f.lr_warm, "warm_start": f.warm_start, "wall_time_s": wall_total, "setups": {}}
+    arrays: dict = {"time": np.arange(f.steps + 1)}
+    for name, u in f.u_assumed.items():
+        sims = [done[name][str(i)] for i in range(f.simulations)]
         mse = {k: torch.stack([r[f"sq_err_{k}"] for r in sims]).mean(0) for k in FILTERS}
         per_sim = {k: [float(r[f"sq_err_{k}"].mean()) for r in sims] for k in FILTERS}
-        numbers["setups"][name] = {"u_filter": u, "mse": {k: v.tolist() for k, v in mse.items()},
+        numbers["setups"][name] = {"u_assumed": u, "mse": {k: v.tolist() for k, v in mse.items()},
                                    "mse_time_avg": {k: float(v.mean()) for k, v in mse.items()},
                                    "mse_time_avg_per_simulation": per_sim}
         avg = numbers["setups"][name]["mse_time_avg"]
@@ -697,24 +581,23 @@ def run_dynamic(exp: FilterExperiment, out_dir: Path) -> dict:
         numbers["timing"] = {"setup_wall_s": wall, "filter_s_per_setup": filter_time, "compiled": exp.compile}
         numbers["filter_time_s"] = {k: sum(v[k] for v in filter_time.values()) for k in FILTERS}
     np.savez(out_dir / "trajectories.npz", **arrays)
-    (out_dir / "metrics.json").write_text(json.dumps(numbers, indent=2) + "\n")
 
     from otm.plots import filtering as fplots
 
-    fplots.plot_dynamic(out_dir, arrays, list(s.u_filter), dict(s.u_filter), s.u_true, title=exp.title or "S1 dynamic")
+    fplots.plot_dynamic(out_dir, arrays, list(f.u_assumed), dict(f.u_assumed), mc.u_true,
+                        title=cfg.title or "S1 dynamic")
     for name, v in numbers["setups"].items():
         log.info("setup %s: time-averaged MSE of d(theta, 0): OT %.4f, EnKF %.4f, SIR %.4f", name,
                  v["mse_time_avg"]["ot"], v["mse_time_avg"]["enkf"], v["mse_time_avg"]["sir"])
     return numbers
 
 
-def run_filter(cfg, out_dir: Path) -> dict:
-    """Run (or resume) the configured filtering example in ``out_dir``; returns the metrics."""
-    exp = FilterExperiment(cfg)
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    if exp.threads:
-        torch.set_num_threads(exp.threads)
-    if exp.s.mode == "static":
-        return run_static(exp, out_dir)
-    return run_dynamic(exp, out_dir)
+def run_filter(settings: FilterConfig, run: RunDir, resume: bool = False) -> dict:
+    """Run (or resume) the configured filtering example in ``run``; returns the metrics (the caller writes them)."""
+    exp = FilterExperiment(settings)
+    run.path.mkdir(parents=True, exist_ok=True)
+    if settings.threads:
+        torch.set_num_threads(settings.threads)
+    if settings.dynamic:
+        return run_dynamic(exp, run, resume)
+    return run_static(exp, run, resume)

@@ -15,27 +15,34 @@ import torch
 
 
 class Manifold(ABC):
-    """A Riemannian manifold with exp, geodesic distance and an embedding."""
+    """A Riemannian manifold with exp, geodesic distance and an embedding.
+
+    Pure geometry: what other subsystems do per manifold (which figure draws it, a
+    closed-form energy-distance sum, a fast exact OT solver) lives in their own registries
+    keyed by manifold class (:mod:`otm.plots`, :mod:`otm.metrics`, :mod:`otm.exact_ot`),
+    each with a generic fallback, so a new manifold needs no entry anywhere.
+    """
 
     #: short name used in configs and checkpoints
     name: str = "manifold"
     #: trailing shape of one point in native representation
     point_shape: tuple[int, ...] = ()
-    #: which renderer in :mod:`otm.plots` draws this manifold ("generic" if none)
-    renderer: str = "generic"
     #: largest geodesic distance between two points (None: unbounded). An optimal potential
     #: moves no point farther, so |grad phi| <= diameter (used by the Lipschitz penalty)
     diameter: float | None = None
 
-    @property
-    @abstractmethod
-    def tangent_dim(self) -> int:
-        """Dimension of the tangent space (length of a tangent coordinate vector)."""
+    #: dimension of the tangent space (length of a tangent coordinate vector)
+    tangent_dim: int = 0
+    #: length of :meth:`embed`'s output
+    embed_dim: int = 0
 
-    @property
-    @abstractmethod
-    def embed_dim(self) -> int:
-        """Length of :meth:`embed` output."""
+    def set_dimension(self, dim: int, embed_dim: int) -> None:
+        """For manifolds of any dimension n (R^n, T^n): points and tangent vectors are (n,) vectors."""
+        if int(dim) != dim or dim < 1:
+            raise ValueError(f"{type(self).__name__} dimension must be an integer >= 1, got {dim}")
+        self.dim = self.tangent_dim = int(dim)
+        self.embed_dim = int(embed_dim)
+        self.point_shape = (self.dim,)
 
     @abstractmethod
     def embed(self, z: torch.Tensor) -> torch.Tensor:
@@ -125,19 +132,6 @@ class Manifold(ABC):
         bad = torch.nonzero(~torch.isfinite(z.reshape(z.shape[0], -1)).all(-1))
         if len(bad):
             return f"row {int(bad[0, 0]) + 1}: non-finite value"
-        return None
-
-    def chordal_pair_sum(self, a: torch.Tensor, b: torch.Tensor) -> float | None:
-        """sum_ij |embed(a_i) - embed(b_j)| in closed form, or None to use the tiled sum."""
-        return None
-
-    def exact_transport(self, source: torch.Tensor, target: torch.Tensor):
-        """Exact OT between large samples when this manifold has a fast solver.
-
-        Returns ``(cost, map_fn)`` with ``map_fn`` the optimal map from source
-        points, or None where no exact solver exists (then the metrics fall back to
-        the discrete LP on a subsample).
-        """
         return None
 
     def __repr__(self) -> str:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import torch
 
 from otm.manifolds.base import Manifold
@@ -34,15 +33,9 @@ class Circle(Manifold):
     name = "s1"
     point_shape = ()
     diameter = math.pi
-    renderer = "circle"
 
-    @property
-    def tangent_dim(self) -> int:
-        return 1
-
-    @property
-    def embed_dim(self) -> int:
-        return 2
+    tangent_dim = 1
+    embed_dim = 2
 
     def embed(self, z):
         return torch.stack([torch.cos(z), torch.sin(z)], dim=-1)
@@ -74,34 +67,3 @@ class Circle(Manifold):
 
     def validate_points(self, z, atol=1e-4):
         return super().validate_points(z, atol) or check_angles(z.reshape(-1, 1), atol)
-
-    def chordal_pair_sum(self, a: torch.Tensor, b: torch.Tensor) -> float:
-        """sum_ij |e^{i a_i} - e^{i b_j}| = sum_ij 2 |sin((a_i - b_j) / 2)| in O((n + m) log m).
-
-        For angles in [0, 2pi) with a >= b, sin((a - b)/2) >= 0 equals Im(e^{ia/2} e^{-ib/2}),
-        so with b sorted each a_i needs only prefix sums of e^{-ib/2} and e^{ib/2}.
-        """
-        a = torch.remainder(a.double(), 2 * math.pi)
-        b = torch.remainder(b.double(), 2 * math.pi).sort().values
-        k = torch.searchsorted(b, a, right=True)  # number of b_j <= a_i
-        zero = torch.zeros(1, dtype=torch.float64, device=b.device)
-        cb, sb = torch.cos(0.5 * b), torch.sin(0.5 * b)
-        pc, ps = torch.cat([zero, cb.cumsum(0)]), torch.cat([zero, sb.cumsum(0)])
-        ca, sa = torch.cos(0.5 * a), torch.sin(0.5 * a)
-        # b_j <= a_i: Im(e^{ia/2} sum e^{-ib/2}) = sa * sum cb - ca * sum sb
-        below = sa * pc[k] - ca * ps[k]
-        # b_j > a_i: Im(e^{ib/2} e^{-ia/2}) summed = ca * sum sb - sa * sum cb over the rest
-        above = ca * (ps[-1] - ps[k]) - sa * (pc[-1] - pc[k])
-        return float(2.0 * (below + above).sum())
-
-    def exact_transport(self, source, target):
-        from otm.exact_ot import circle_ot
-
-        cost, map_fn = circle_ot(source.detach().cpu().double().numpy(),
-                                 target.detach().cpu().double().numpy())
-
-        def apply(z: torch.Tensor) -> torch.Tensor:
-            out = map_fn(z.detach().cpu().double().numpy())
-            return torch.as_tensor(np.asarray(out), dtype=z.dtype, device=z.device)
-
-        return cost, apply

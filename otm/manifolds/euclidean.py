@@ -11,21 +11,10 @@ class Euclidean(Manifold):
     """R^n with the standard metric."""
 
     name = "euclidean"
-    renderer = "generic"
 
     def __init__(self, dim: int = 1):
-        if dim < 1:
-            raise ValueError(f"Euclidean dimension must be >= 1, got {dim}")
-        self.dim = int(dim)
-        self.point_shape = (self.dim,)
+        self.set_dimension(dim, embed_dim=dim)
 
-    @property
-    def tangent_dim(self):
-        return self.dim
-
-    @property
-    def embed_dim(self):
-        return self.dim
 
     def embed(self, z):
         return z

@@ -13,15 +13,9 @@ class SE2(Manifold):
 
     name = "se2"
     point_shape = (3,)
-    renderer = "planar_pose"
 
-    @property
-    def tangent_dim(self):
-        return 3
-
-    @property
-    def embed_dim(self):
-        return 4
+    tangent_dim = 3
+    embed_dim = 4
 
     def embed(self, z):
         th = z[..., 2]

@@ -104,15 +104,9 @@ class SO3(Manifold):
     name = "so3"
     point_shape = (3, 3)
     diameter = math.sqrt(2.0) * math.pi  # d = sqrt(2) |angle|, angle <= pi
-    renderer = "rotation"
 
-    @property
-    def tangent_dim(self):
-        return 3
-
-    @property
-    def embed_dim(self):
-        return 9
+    tangent_dim = 3
+    embed_dim = 9
 
     def embed(self, z):
         return z.reshape(*z.shape[:-2], 9)

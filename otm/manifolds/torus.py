@@ -14,22 +14,10 @@ class Torus(Manifold):
     """Product of n circles with the flat product metric."""
 
     name = "torus"
-    renderer = "generic"
 
     def __init__(self, dim: int = 2):
-        if dim < 1:
-            raise ValueError(f"torus dimension must be >= 1, got {dim}")
-        self.dim = int(dim)
-        self.point_shape = (self.dim,)
+        self.set_dimension(dim, embed_dim=2 * dim)
         self.diameter = math.pi * math.sqrt(self.dim)
-
-    @property
-    def tangent_dim(self):
-        return self.dim
-
-    @property
-    def embed_dim(self):
-        return 2 * self.dim
 
     def embed(self, z):
         return torch.cat([torch.cos(z), torch.sin(z)], dim=-1)

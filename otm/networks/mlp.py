@@ -15,6 +15,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+#: otm.settings.ACTIVATIONS names these
 ACTIVATIONS = {
     "relu": F.relu,
     "tanh": torch.tanh,

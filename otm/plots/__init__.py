@@ -1,12 +1,14 @@
-"""Figures of learned transport maps, drawn according to ``Manifold.renderer``.
+"""Figures of learned transport maps, drawn by the renderer of the manifold's class.
 
 >>> plot_transport(manifold, {"source": P, "target": Q, "forward": TP, "backward": TinvQ,
 ...                           "trajectory": path}, Path("out"), title="S1, 0 -> pi")
 
-A manifold picks its figures by its ``renderer`` attribute; a renderer name with no
-entry in :data:`RENDERERS` (or no attribute at all) falls back to ``"generic"``, which
-only needs ``manifold.embed``. A new kind of figure is one function added to
-:data:`RENDERERS`; nothing here looks at manifold names or classes.
+The figures of a manifold are looked up by its class in :data:`MANIFOLD_RENDERERS`
+(class -> renderer name, through the class MRO, so subclasses inherit their parent's);
+a class with no entry falls back to ``"generic"``, which only needs ``manifold.embed``.
+A new kind of figure is one function added to :data:`RENDERERS` and one class entry in
+:data:`MANIFOLD_RENDERERS`; manifolds themselves know nothing about plotting, and
+nothing here looks at manifold names.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from otm.plots.kde import rule_of_thumb_kappa, von_mises_kde
-from otm.plots.transport import RENDERERS, Renderer
+from otm.plots.transport import MANIFOLD_RENDERERS, RENDERERS, Renderer, renderer_for
 
 log = logging.getLogger(__name__)
 
@@ -36,11 +38,7 @@ def plot_transport(manifold, samples: dict[str, np.ndarray], out_dir: Path,
     P), ``target`` (draws of Q), ``forward`` (T(source)), ``backward`` (T^{-1}(target)),
     ``trajectory`` ((k, n, ...) points at t = linspace(0, 1, k)); missing keys are skipped.
     """
-    kind = getattr(manifold, "renderer", "generic") or "generic"
-    render = RENDERERS.get(kind)
-    if render is None:
-        log.info("no renderer %r for %r, using 'generic'", kind, manifold)
-        render = RENDERERS["generic"]
+    render = renderer_for(manifold)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     arrays = {k: _to_numpy(v) for k, v in samples.items() if v is not None}
@@ -51,4 +49,5 @@ def plot_transport(manifold, samples: dict[str, np.ndarray], out_dir: Path,
     return render(manifold, arrays, out_dir, title)
 
 
-__all__ = ["plot_transport", "von_mises_kde", "rule_of_thumb_kappa", "RENDERERS", "Renderer"]
+__all__ = ["plot_transport", "von_mises_kde", "rule_of_thumb_kappa", "RENDERERS", "MANIFOLD_RENDERERS",
+           "Renderer", "renderer_for"]

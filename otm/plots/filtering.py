@@ -193,7 +193,7 @@ def plot_linear_gaussian(out_dir: Path, arrays: dict, mean: float, var: float, t
 
 # ---- S1, dynamic ------------------------------------------------------------------------
 
-def plot_dynamic(out_dir: Path, arrays: dict, setups: list[str], u_filter: dict, u_true: float,
+def plot_dynamic(out_dir: Path, arrays: dict, setups: list[str], u_assumed: dict, u_true: float,
                  title: str = "S1 dynamic", max_particles: int = 150) -> list[Path]:
     """``trajectories.png`` (particles of each filter against time, with the truth; first simulation)
     and ``mse.png`` (MSE of d(theta, 0) against time, averaged over the simulations)."""
@@ -218,7 +218,7 @@ def plot_dynamic(out_dir: Path, arrays: dict, setups: list[str], u_filter: dict,
             ax.plot(t, truth, color="k", ls="none", marker=".", ms=3)
             ax.set_ylim(0.0, TWO_PI)
             _angle_axis(ax.yaxis, r"$\theta_t$" if c == 0 else "")
-            ax.set_title(f"{label}, {name} (u_filter={u_filter[name]:g}, u={u_true:g})", fontsize="medium")
+            ax.set_title(f"{label}, {name} (assumed u={u_assumed[name]:g}, true u={u_true:g})", fontsize="medium")
             ax.grid(alpha=0.3)
             if r == len(setups) - 1:
                 ax.set_xlabel("time step t")
@@ -230,7 +230,7 @@ def plot_dynamic(out_dir: Path, arrays: dict, setups: list[str], u_filter: dict,
         for k in filters:
             label, color = FILTER_STYLE[k]
             ax.plot(t[1:], arrays[f"{name}_mse_{k}"], color=color, lw=1.6, marker="o", ms=3, label=label)
-        ax.set_title(f"{name} (u_filter={u_filter[name]:g}, u={u_true:g})", fontsize="medium")
+        ax.set_title(f"{name} (assumed u={u_assumed[name]:g}, true u={u_true:g})", fontsize="medium")
         ax.set_xlabel("time step t")
         ax.set_yscale("log")
         ax.grid(alpha=0.3, which="both")

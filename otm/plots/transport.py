@@ -1,4 +1,8 @@
-"""Renderers for transport results, one per ``Manifold.renderer`` kind.
+"""Renderers for transport results, one per kind of manifold (:data:`RENDERERS`).
+
+Which one draws a manifold is :func:`renderer_for`: its class's entry in
+:data:`MANIFOLD_RENDERERS` (nearest in the class MRO, so subclasses inherit it), else
+``"generic"``, which only needs ``manifold.embed``.
 
 Every renderer has the signature ``render(manifold, samples, out_dir, title) -> list[Path]``.
 ``samples`` holds numpy arrays in the manifold's native representation:
@@ -28,6 +32,8 @@ from matplotlib.colors import LinearSegmentedColormap, Normalize
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
+from otm.manifolds import SE2, SO3, Circle, Manifold
+from otm.manifolds.lookup import for_manifold
 from otm.plots.kde import TWO_PI, von_mises_kde
 
 log = logging.getLogger(__name__)
@@ -504,10 +510,26 @@ def render_generic(manifold, samples: dict, out_dir: Path, title: str = "") -> l
     return paths
 
 
-#: renderer name (``Manifold.renderer``) -> function; register new kinds here
+#: renderer name -> function; register new kinds here
 RENDERERS: dict[str, Renderer] = {
     "circle": render_circle,
     "planar_pose": render_planar_pose,
     "rotation": render_rotation,
     "generic": render_generic,
 }
+
+#: manifold class -> renderer name in :data:`RENDERERS`; a class with no entry (in its
+#: MRO) is drawn by ``"generic"``
+MANIFOLD_RENDERERS: dict[type[Manifold], str] = {
+    Circle: "circle",
+    SE2: "planar_pose",
+    SO3: "rotation",
+}
+
+
+def renderer_for(manifold) -> Renderer:
+    """The renderer of the manifold's class (nearest entry in its MRO), else ``"generic"``."""
+    kind = for_manifold(MANIFOLD_RENDERERS, manifold)
+    if kind is not None and kind not in RENDERERS:
+        log.info("no renderer %r for %r, using 'generic'", kind, manifold)
+    return RENDERERS.get(kind, RENDERERS["generic"])

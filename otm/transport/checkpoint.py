@@ -40,3 +40,19 @@ def load_checkpoint(path: Path, map_location="cpu") -> dict:
     except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, OSError) as e:
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise CheckpointError(f"{path}: not a valid otm checkpoint ({first})") from e
+
+
+def check_compatible(meta: dict, expected: dict, path: Path) -> None:
+    """Refuse a checkpoint made for another manifold, network shape or problem."""
+    for k, v in expected.items():
+        if meta.get(k) != v:
+            raise CheckpointError(f"{path}: made for {k}={meta.get(k)!r}, this run has {k}={v!r}")
+
+
+def restore_trainer(trainer, path: Path, map_location="cpu") -> None:
+    """Continue ``trainer`` from the checkpoint at ``path`` (made for the same ``trainer.meta``)."""
+    state = load_checkpoint(path, map_location=map_location)
+    check_compatible(state.get("meta", {}), trainer.meta, path)
+    if "trainer" not in state:
+        raise CheckpointError(f"{path}: holds no trained networks")
+    trainer.load_state_dict(state["trainer"])

@@ -6,8 +6,8 @@ import logging
 
 import torch
 
-from otm import metrics
-from otm.config import EvalSettings
+from otm import exact_ot, metrics
+from otm.settings import TransportEvalSettings
 from otm.distributions import Distribution
 from otm.exact_ot import discrete_ot_cost
 from otm.manifolds import Manifold
@@ -17,7 +17,7 @@ log = logging.getLogger(__name__)
 
 
 def evaluate_transport(manifold: Manifold, tmap: TransportMap, source: Distribution, target: Distribution,
-                       settings: EvalSettings, generator: torch.Generator, device: torch.device):
+                       settings: TransportEvalSettings, generator: torch.Generator, device: torch.device):
     """Return (samples, metrics): the arrays of samples.npz and the numbers of metrics.json."""
     n = settings.n
 
@@ -46,12 +46,13 @@ def evaluate_transport(manifold: Manifold, tmap: TransportMap, source: Distribut
     out["cost_backward"] = metrics.transport_cost(manifold, tgt, bwd)
 
     big = settings.n_reference
-    exact = manifold.exact_transport(source.sample(big, generator), target.sample(big, generator))
+    exact = exact_ot.exact_transport(manifold, source.sample(big, generator), target.sample(big, generator))
     if exact is not None:
         cost, fwd_map = exact
-        _, bwd_map = manifold.exact_transport(target.sample(big, generator), source.sample(big, generator))
+        _, bwd_map = exact_ot.exact_transport(manifold, target.sample(big, generator),
+                                              source.sample(big, generator))
         out["cost_exact"] = float(cost)
-        out["cost_exact_method"] = f"{type(manifold).__name__}.exact_transport on {big} samples"
+        out["cost_exact_method"] = f"exact_ot.exact_transport ({type(manifold).__name__}) on {big} samples"
         out["map_rms_forward"] = metrics.rms_geodesic_error(manifold, fwd, fwd_map(src))
         out["map_rms_backward"] = metrics.rms_geodesic_error(manifold, bwd, bwd_map(tgt))
     else:

@@ -13,46 +13,15 @@ from pathlib import Path
 from typing import Callable
 
 import torch
-from torch.optim.adam import adam
 from tqdm.auto import tqdm
 
 from otm.manifolds import Manifold
+from otm.settings import OptimizerSettings
 from otm.transport.checkpoint import save_checkpoint
-from otm.transport.compiled import compiled_steps
-from otm.transport.objective import inner_objective, phi_loss, phi_step_terms
+from otm.transport.compiled import compiled_steps, phi_step, u_step
+from otm.transport.objective import lipschitz_excess
 
 log = logging.getLogger(__name__)
-
-
-@dataclass
-class OptimizerSettings:
-    """The optimizer config group (see conf/optimizer/*.yaml)."""
-
-    name: str = "adam"
-    lr: float = 1e-3
-    lr_final: float = 1e-5
-    schedule: str = "cosine"  # constant | cosine | exponential
-    betas: tuple[float, float] = (0.9, 0.999)
-    batch_size: int = 64
-    phi_batch_size: int = 0  # batch of the phi-step; 0: batch_size
-    inner_steps: int = 10
-    iterations: int = 5000
-    lipschitz_penalty: float = 0.0  # weight of E[relu(|grad phi| - diameter)^2] in the phi-step; 0 disables
-    ema_decay: float = 0.0  # exponential averaging of the weights for evaluation; 0 disables
-    average_from: float = 1.0  # uniform (Polyak) averaging over the iterations after this fraction; 1 disables
-    select_every: int = 0  # score held-out samples every this many iterations and keep the best; 0 disables
-    select_from: float = 0.5  # ... starting at this fraction of the run
-    log_every: int = 50
-
-    def lr_factor(self, k: int) -> float:
-        """Learning-rate multiplier at outer iteration k."""
-        if self.schedule == "constant" or self.iterations <= 1:
-            return 1.0
-        frac = min(k / (self.iterations - 1), 1.0)
-        r = self.lr_final / self.lr
-        if self.schedule == "exponential":
-            return r ** frac
-        return r + (1.0 - r) * 0.5 * (1.0 + math.cos(math.pi * frac))  # cosine
 
 
 class TrainingInterrupted(Exception):
@@ -90,33 +59,26 @@ class _Average:
         torch._foreach_lerp_(list(self.module.parameters()), list(module.parameters()), weight)
 
 
-class Adam:
-    """Adam over a fixed list of parameters, stepped with the learning rate passed in.
+class AdamState:
+    """Adam's state over a fixed list of parameters: exp_avg, exp_avg_sq, steps, betas and eps.
 
-    The update of ``torch.optim.Adam(fused=True)``, through torch's functional ``adam`` (one
-    fused kernel for all the tensors), without ``Optimizer.step``'s per-call bookkeeping: for
-    these tiny networks that bookkeeping cost more than the update (profiled: ~160 of ~180 us a call).
+    The update is :func:`otm.transport.compiled.adam_update` (in the training steps, eager or
+    compiled); this holds its tensors and their checkpoint layout {"exp_avg", "exp_avg_sq", "steps"}.
     """
 
     def __init__(self, params, betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8):
-        self.params = list(params)
+        params = list(params)
         self.beta1, self.beta2 = (float(b) for b in betas)
         self.eps = float(eps)
-        self.exp_avg = [torch.zeros_like(p) for p in self.params]
-        self.exp_avg_sq = [torch.zeros_like(p) for p in self.params]
+        self.exp_avg = [torch.zeros_like(p) for p in params]
+        self.exp_avg_sq = [torch.zeros_like(p) for p in params]
         # float32 whatever the default dtype: dynamo takes a 0-d float64 tensor for a Python scalar
         # and drops the compiled step's in-place increment (every bias correction then divides by 0)
-        self.steps = [torch.zeros((), dtype=torch.float32, device=p.device) for p in self.params]
+        self.steps = [torch.zeros((), dtype=torch.float32, device=p.device) for p in params]
 
-    def zero_grad(self) -> None:
-        for p in self.params:
-            p.grad = None
-
-    @torch.no_grad()
-    def step(self, lr: float) -> None:
-        adam(self.params, [p.grad for p in self.params], self.exp_avg, self.exp_avg_sq, [], self.steps,
-             fused=True, amsgrad=False, beta1=self.beta1, beta2=self.beta2, lr=float(lr), weight_decay=0.0,
-             eps=self.eps, maximize=False)
+    def tensors(self) -> tuple[list[torch.Tensor], list[torch.Tensor], list[torch.Tensor]]:
+        """(exp_avg, exp_avg_sq, steps): the state argument of the training steps."""
+        return self.exp_avg, self.exp_avg_sq, self.steps
 
     def state_dict(self) -> dict:
         return {"exp_avg": self.exp_avg, "exp_avg_sq": self.exp_avg_sq, "steps": self.steps}
@@ -169,8 +131,10 @@ class Trainer:
     the loss is the sum of the runs' losses, so each run's gradient is its own, and Adam, being
     elementwise, updates each run exactly as if it trained alone.
 
-    ``compile``: the steps run through torch.compile (:mod:`otm.transport.compiled`), the same
-    numbers up to rounding; not with the Lipschitz penalty (a gradient of a gradient).
+    One implementation of a step, :func:`otm.transport.compiled.u_step` and ``phi_step``
+    (torch.func, in-place Adam), called eagerly or, with ``compile``, through torch.compile: the
+    same numbers up to rounding, the Lipschitz penalty included. The J returned, logged and kept
+    in the history is the objective, without the penalty.
     """
 
     def __init__(self, manifold: Manifold, phi: torch.nn.Module, field: torch.nn.Module,
@@ -181,8 +145,8 @@ class Trainer:
         self.runs = int(getattr(phi, "runs", 1))
         self._rows = torch.arange(self.runs, device=self.device)[:, None]
         self._point_ndim = manifold.origin().dim()
-        self.opt_phi = Adam(phi.parameters(), settings.betas)
-        self.opt_field = Adam(field.parameters(), settings.betas)
+        self.opt_phi = AdamState(phi.parameters(), settings.betas)
+        self.opt_field = AdamState(field.parameters(), settings.betas)
         averaging = settings.ema_decay > 0 or settings.average_from < 1.0
         self.ema = [_Average(phi, settings.ema_decay), _Average(field, settings.ema_decay)] if averaging else None
         self._average_start = (int(settings.average_from * settings.iterations)
@@ -195,23 +159,25 @@ class Trainer:
         self.best: dict | None = None
         #: extra entries written into every checkpoint (set by the caller: config, shapes)
         self.meta: dict = {}
-        self._compiled = None
-        if compile and settings.lipschitz_penalty:
-            log.info("compile: the Lipschitz penalty differentiates a gradient; training eagerly")
-        elif compile:
+        # the penalty needs a bounded manifold (the diameter); 0 leaves it out of the phi-step's graph
+        self._penalty = float(settings.lipschitz_penalty) if settings.lipschitz_penalty and manifold.diameter else 0.0
+        # detached aliases of the parameters: the steps update them in place, so the modules, the
+        # averages and the checkpoints see every step
+        self._phi_params = {k: v.detach() for k, v in phi.named_parameters()}
+        self._u_params = {k: v.detach() for k, v in field.named_parameters()}
+        self._lr = torch.zeros((), device=self.device)
+        self._steps: tuple[Callable, Callable] = (u_step, phi_step)
+        self._compiled = False
+        #: steps (0: U, 1: phi) whose first compiled call is still to come (a failure there: eager)
+        self._untried: set[int] = set()
+        if compile:
             log.info("training steps through torch.compile (the first step compiles; inductor caches on disk)")
-            self._compiled = compiled_steps(self.device.type)
-            # detached aliases of the parameters: the compiled steps update them in place, so the
-            # modules, the averages and the checkpoints see every step
-            self._phi_params = {k: v.detach() for k, v in phi.named_parameters()}
-            self._u_params = {k: v.detach() for k, v in field.named_parameters()}
-            self._lr = torch.zeros((), device=self.device)
-            self._first_compiled_call = True
+            self._steps, self._compiled, self._untried = compiled_steps(self.device.type), True, {0, 1}
 
     @property
     def compiled(self) -> bool:
         """Whether the steps run through torch.compile (False after a failed compile)."""
-        return self._compiled is not None
+        return self._compiled
 
     @property
     def lr(self) -> float:
@@ -297,78 +263,48 @@ class Trainer:
         """One outer iteration: inner_steps U-steps, then one phi-step. Returns J on the phi batch (per run)."""
         s = self.s
         data = data.stacked(self._point_ndim, self.runs)
-        lr = self.lr
-        if self._compiled is not None:
-            self._lr.fill_(lr)
+        self._lr.fill_(self.lr)
         n_q = data.q.shape[1]
         inner_idx = self._indices(n_q, s.inner_steps, s.batch_size)  # one draw for all U-steps
-        self.phi.requires_grad_(False)  # the eager U-steps need no gradient of phi's weights
+        u_state = self.opt_field.tensors()
+        # eagerly the U-steps differentiate through the module phi: its weights need no gradient
+        # (compiled, the steps read the detached aliases; the flags change nothing)
+        self.phi.requires_grad_(False)
         for i in range(s.inner_steps):
-            self._u_step(*self._batch(data.q, data.q_cond, inner_idx[i]), lr)
+            self._call(0, u_state, *self._batch(data.q, data.q_cond, inner_idx[i]))
         self.phi.requires_grad_(True)
         # phi sees one batch per outer iteration against U's inner_steps: a larger phi batch
         # lowers the noise of the potential (hence of T = exp(-grad phi)) at little cost
         b = s.phi_batch_size or s.batch_size
         p, pc = self._batch(data.p, data.p_cond, self._indices(data.p.shape[1], b))
         q, qc = self._batch(data.q, data.q_cond, self._indices(n_q, b))
-        value = self._phi_step(p, pc, q, qc, lr)
+        value = self._call(1, self.opt_phi.tensors(), p, pc, q, qc)
         if self.ema is not None and self.iteration >= self._average_start:
             self.ema[0].update(self.phi)
             self.ema[1].update(self.field)
         return value.detach()
 
-    def _call_compiled(self, which: int, *batch) -> torch.Tensor | None:
-        """Run compiled step ``which`` (0: U, 1: phi); None (and eager from then on) if it fails to compile."""
+    def _call(self, which: int, adam_state: tuple, *batch) -> torch.Tensor:
+        """Run step ``which`` (0: U, 1: phi) on one batch; a compiled step failing its first call
+        (the compile) leaves the trainer eager, with a warning, and the step runs eagerly."""
         opt = self.opt_field if which == 0 else self.opt_phi
+        args = (self.manifold, self.phi, self.field, self._phi_params, self._u_params, adam_state, *batch,
+                self._lr, (opt.beta1, opt.beta2), opt.eps) + ((self._penalty,) if which == 1 else ())
+        if which not in self._untried:
+            return self._steps[which](*args)
         try:
-            out = self._compiled[which](self.manifold, self.phi, self.field, self._phi_params, self._u_params,
-                                        (opt.exp_avg, opt.exp_avg_sq, opt.steps), *batch, self._lr,
-                                        (opt.beta1, opt.beta2), opt.eps)
+            out = self._steps[which](*args)
         except Exception as e:  # noqa: BLE001 - a compiler missing or failing must not stop training
-            if not self._first_compiled_call:
-                raise
             log.warning("torch.compile failed (%s: %s); training eagerly (compile=false hides this)",
                         type(e).__name__, str(e).splitlines()[0] if str(e) else "")
-            self._compiled = None
-            return None
-        self._first_compiled_call = False
+            self._steps, self._compiled, self._untried = (u_step, phi_step), False, set()
+            return self._steps[which](*args)
+        self._untried.discard(which)
         return out
 
-    def _u_step(self, q, qc, lr: float) -> None:
-        if self._compiled is not None and self._call_compiled(0, q, qc) is not None:
-            return
-        loss_u = inner_objective(self.manifold, self.phi, self.field, q, qc).sum()
-        self.opt_field.zero_grad()
-        loss_u.backward()
-        self.opt_field.step(lr)
-
-    def _phi_step(self, p, pc, q, qc, lr: float) -> torch.Tensor:
-        if self._compiled is not None:
-            out = self._call_compiled(1, p, pc, q, qc)
-            if out is not None:
-                return out
-        m = self.manifold
-        moved, cost = phi_step_terms(m, self.field, q, qc)
-        loss_phi = phi_loss(self.phi, moved, p, pc, qc)  # maximise J in phi
-        if self.s.lipschitz_penalty and m.diameter:
-            loss_phi = loss_phi + self.s.lipschitz_penalty * self.lipschitz_excess(p, pc, moved, qc)
-        self.opt_phi.zero_grad()
-        loss_phi.sum().backward()
-        self.opt_phi.step(lr)
-        return cost - loss_phi
-
     def lipschitz_excess(self, p, pc, moved, qc) -> torch.Tensor:
-        """E[relu(|grad phi|_g - diameter)^2] on both batches: an optimal phi moves no point farther
-        than the diameter; unconstrained, the linear phi-objective can steepen phi without bound
-        where U cannot follow (the concentrated SO(3) posterior: J ~ 1e9 without, ~4 with it)."""
-        m = self.manifold
-        g = m.metric_diag()
-        excess = []
-        for z, c in ((p, pc), (moved, qc)):
-            grad = m.riemannian_grad(lambda w: self.phi(w, c), z, create_graph=True)
-            norm = ((grad * grad) * g.to(grad)).sum(-1).clamp_min(1e-12).sqrt()
-            excess.append(torch.relu(norm - m.diameter).pow(2).mean(-1))
-        return 0.5 * (excess[0] + excess[1])
+        """The phi-step's regulariser on these batches (:func:`otm.transport.objective.lipschitz_excess`)."""
+        return lipschitz_excess(self.manifold, self.phi, p, pc, moved, qc)
 
     def _handle_signal(self, signum, frame):
         self._stop_signal = signum
@@ -377,11 +313,13 @@ class Trainer:
             progress: bool = True, on_checkpoint: Callable[[], None] | None = None,
             until: int | None = None,
             score_fn: Callable[[torch.nn.Module, torch.nn.Module], float] | None = None,
+            score_every: int = 0, score_from: float = 0.5,
             monitor: Callable[["Trainer"], None] | None = None, monitor_every: int = 0) -> History:
         """Train up to ``until`` (default ``settings.iterations``) outer iterations from ``self.iteration``.
 
-        With ``settings.select_every`` and a ``score_fn(phi, U) -> float`` (lower is better, on
-        held-out samples), the best-scoring networks are kept (:meth:`selected_networks`).
+        With ``score_every`` > 0 and a ``score_fn(phi, U) -> float`` (lower is better, on held-out
+        samples), the networks are scored every ``score_every`` iterations from the fraction
+        ``score_from`` of the run on, and the best-scoring ones are kept (:meth:`selected_networks`).
         ``monitor(trainer)`` runs every ``monitor_every`` iterations and at the end (tracking only).
 
         SIGINT/SIGTERM finish the current iteration, write the checkpoint and raise
@@ -400,7 +338,7 @@ class Trainer:
         stop = s.iterations if until is None else min(int(until), s.iterations)
         bar = tqdm(total=stop, initial=self.iteration, disable=not progress,
                    desc="train", unit="it", dynamic_ncols=True, mininterval=0.5)
-        if self._compiled is not None and self._first_compiled_call:
+        if self._untried:
             bar.set_postfix_str("compiling the steps")
         try:
             while self.iteration < stop:
@@ -418,8 +356,8 @@ class Trainer:
                     self.history.iterations.append(self.iteration)
                     self.history.objective.append(value)
                     bar.set_postfix(J=f"{value:.4f}", lr=f"{self.lr:.1e}")
-                if (score_fn is not None and s.select_every and self.iteration % s.select_every == 0
-                        and self.iteration >= s.select_from * s.iterations):
+                if (score_fn is not None and score_every and self.iteration % score_every == 0
+                        and self.iteration >= score_from * s.iterations):
                     self._select(score_fn)
                 if monitor is not None and (last or (monitor_every and self.iteration % monitor_every == 0)):
                     monitor(self)

@@ -1,6 +1,0 @@
-# The paper's smaller variant: one residual block of width 32.
-width: 32
-blocks: 1
-activation: celu
-zero_init: false      # true: phi and U start at 0 (the identity map)
-input_gain: 5.0       # the embedding is multiplied by this before the first layer (see README)

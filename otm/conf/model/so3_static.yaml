@@ -1,0 +1,21 @@
+# @package _global_
+# Paper Sec. IV "Optimal filtering on SO(3)": R from Y = (R11, R21, R31, R22) + W, Haar prior. Two
+# rotations are consistent with each exact observation. Exact reference: importance samples from a
+# von Mises-Fisher proposal (otm.filtering.exact.sample_posterior_so3), ESS reported.
+defaults:
+  - /manifold: so3
+
+model:
+  name: so3_static
+  mode: static
+  sensor: rotation
+  noise_std: 0.1
+  # the paper's example observation h(R) = (1, 0, 0, 1/sqrt 2); null: a true R is drawn and observed
+  y: [1.0, 0.0, 0.0, 0.7071067811865476]
+  exact:
+    n: 200000            # weighted proposals of the exact importance sampler
+  plot_components: [[1, 1], [1, 2], [2, 1]]   # (row, column), 0-based: R22, R23, R32 in the paper's 1-based names
+optimizer:
+  iterations: 8000
+  batch_size: 64
+  ema_decay: 0.995

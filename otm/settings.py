@@ -1,0 +1,503 @@
+"""Typed settings: every key of `otm train` and `otm filter`, its default and what it allows.
+
+The dataclass defaults below *are* otm's recipe: the YAML files under ``otm/conf/`` only hold what a
+choice changes (a manifold, a paper case, a filtering model), the Python API starts from the same
+dataclasses, and :func:`register` puts the two top-level schemas into Hydra's ConfigStore so every
+composed config is typed (an unknown key or a wrong type fails while Hydra composes it).
+
+Range checks live here, once: ``check(prefix)`` on each group raises :class:`ConfigError` with one
+line naming the key, the value and what is allowed. This module imports neither torch nor the rest
+of otm at import time, so `otm --help` stays fast.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field, fields, is_dataclass
+from typing import Any, Dict, List, Optional, Tuple
+
+#: network activations (otm.networks.mlp implements each)
+ACTIVATIONS = ("relu", "tanh", "softplus", "silu", "celu", "gelu", "elu")
+SCHEDULES = ("constant", "cosine", "exponential")
+DEVICES = ("auto", "cpu", "cuda")
+FILTER_MODES = ("static", "dynamic")
+#: sensor -> (the manifold it lives on, the model keys it reads, the keys of model.exact)
+SENSORS: dict[str, tuple[str, tuple[str, ...], tuple[str, ...]]] = {
+    "circle_range": ("s1", ("ell",), ("n_grid",)),
+    "pose_range": ("se2", ("x_low", "x_high"), ("nx", "ntheta")),
+    "rotation": ("so3", ("plot_components",), ("n",)),
+    "linear_gaussian": ("euclidean", ("m0", "P0", "H"), ("n",)),
+}
+
+
+class ConfigError(ValueError):
+    """A user error in the settings: one line naming the key, the value and what is allowed."""
+
+
+def require(ok: bool, key: str, value: Any, allowed: str) -> None:
+    """Raise ConfigError('key=value: allowed') unless ok."""
+    if not ok:
+        raise ConfigError(f"{key}={value!r}: {allowed}")
+
+
+def setting(default: Any, help: str) -> Any:
+    """A dataclass field with its meaning (``otm <command> --help`` and docs/configuration.md list it)."""
+    if isinstance(default, (list, dict)):
+        return field(default_factory=lambda d=default: type(d)(d), metadata={"help": help})
+    return field(default=default, metadata={"help": help})
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def check_int(key: str, v, minimum: int | None = None, maximum: int | None = None) -> None:
+    require(_is_int(v), key, v, "must be an integer")
+    if minimum is not None:
+        require(v >= minimum, key, v, f"must be >= {minimum}")
+    if maximum is not None:
+        require(v <= maximum, key, v, f"must be <= {maximum}")
+
+
+def check_number(key: str, v, low: float | None = None, high: float | None = None, positive: bool = False,
+                 high_open: bool = False, allowed: str | None = None) -> None:
+    require(_is_number(v) and math.isfinite(v), key, v, "must be a finite number")
+    if positive:
+        require(v > 0, key, v, allowed or "must be > 0")
+    if low is not None:
+        require(v >= low, key, v, allowed or f"must be >= {low}")
+    if high is not None:
+        require(v < high if high_open else v <= high, key, v,
+                allowed or f"must be {'<' if high_open else '<='} {high}")
+
+
+def _key(prefix: str, name: str) -> str:
+    return f"{prefix}.{name}" if prefix else name
+
+
+# ---- groups ------------------------------------------------------------------------------
+
+
+@dataclass
+class ManifoldSettings:
+    """The manifold group (conf/manifold/<name>.yaml)."""
+
+    name: str = setting("s1", "the manifold: s1, se2, so3, euclidean, torus (otm.manifolds.REGISTRY)")
+    dim: Optional[int] = setting(None, "dimension of euclidean (R^dim) and torus (T^dim); null elsewhere")
+
+    def check(self, prefix: str = "manifold") -> None:
+        from otm.manifolds import REGISTRY
+
+        require(self.name in REGISTRY, _key(prefix, "name"), self.name, f"allowed: {', '.join(REGISTRY)}")
+        if self.dim is not None:
+            check_int(_key(prefix, "dim"), self.dim, 1)
+
+    def params(self) -> dict:
+        """Keyword arguments of the manifold's class."""
+        return {} if self.dim is None else {"dim": self.dim}
+
+
+@dataclass
+class DistributionSettings:
+    """The distribution group: P (source) and Q (target), each ``{kind: ..., <parameters>}``.
+
+    Kinds: uniform (low, high), gaussian (mean, scale), loop (base, direction, period),
+    samples (path), mixture (components: name -> {kind, ..., weight}); otm.distributions checks them.
+    """
+
+    source: Dict[str, Any] = setting({}, "P: {kind, parameters} (the distribution group fills it; "
+                                         "otm/conf/distribution/*.yaml)")
+    target: Dict[str, Any] = setting({}, "Q: {kind, parameters}")
+
+
+@dataclass
+class NetworkSettings:
+    """The network group: phi and U share this residual body (embedding -> width -> blocks)."""
+
+    width: int = setting(32, "hidden width of phi and U")
+    blocks: int = setting(2, "residual blocks")
+    activation: str = setting("celu", f"one of {', '.join(ACTIVATIONS)}")
+    zero_init: bool = setting(False, "true: phi and U start at 0 (the identity map)")
+    input_gain: float = setting(5.0, "the embedding is multiplied by this before the first layer: lets phi "
+                                     "resolve steep maps (docs/recipe.md)")
+
+    def check(self, prefix: str = "network") -> None:
+        check_int(_key(prefix, "width"), self.width, 1)
+        check_int(_key(prefix, "blocks"), self.blocks, 0)
+        require(self.activation in ACTIVATIONS, _key(prefix, "activation"), self.activation,
+                f"allowed: {', '.join(ACTIVATIONS)}")
+        require(isinstance(self.zero_init, bool), _key(prefix, "zero_init"), self.zero_init, "must be true or false")
+        check_number(_key(prefix, "input_gain"), self.input_gain, positive=True)
+
+    def body_kwargs(self) -> dict:
+        """Keyword arguments of the residual body shared by phi and U."""
+        return dict(width=self.width, blocks=self.blocks, activation=self.activation,
+                    zero_init=self.zero_init, input_gain=self.input_gain)
+
+
+@dataclass
+class OptimizerSettings:
+    """The optimizer group: alternating Adam on the max-min objective (docs/recipe.md)."""
+
+    name: str = setting("adam", "adam (the only optimizer)")
+    lr: float = setting(1e-3, "Adam's learning rate at the start")
+    lr_final: float = setting(1e-5, "the learning rate at the end of the schedule")
+    schedule: str = setting("cosine", f"learning-rate schedule: {', '.join(SCHEDULES)}")
+    betas: Tuple[float, float] = setting((0.9, 0.999), "Adam's betas")
+    batch_size: int = setting(64, "batch of the U-steps (and of the phi-step when phi_batch_size is 0)")
+    phi_batch_size: int = setting(1024, "batch of the phi-step (0: batch_size)")
+    inner_steps: int = setting(10, "U-steps per phi-step")
+    iterations: int = setting(8000, "outer (phi) iterations")
+    lipschitz_penalty: float = setting(0.0, "weight of E[relu(|grad phi| - diameter)^2] in the phi-step (0: off)")
+    ema_decay: float = setting(0.0, "exponential average of the weights used for the maps (0: off)")
+    average_from: float = setting(1.0, "uniform average of the iterates after this fraction of the run (1: off)")
+    log_every: int = setting(50, "iterations between objective records (history.json, progress bar)")
+
+    def check(self, prefix: str = "optimizer") -> None:
+        k = lambda name: _key(prefix, name)  # noqa: E731
+        require(self.name == "adam", k("name"), self.name, "allowed: adam")
+        check_number(k("lr"), self.lr, positive=True)
+        check_number(k("lr_final"), self.lr_final, positive=True)
+        require(self.schedule in SCHEDULES, k("schedule"), self.schedule, f"allowed: {', '.join(SCHEDULES)}")
+        b = self.betas
+        require(isinstance(b, (list, tuple)) and len(b) == 2 and all(_is_number(x) and 0 <= x < 1 for x in b),
+                k("betas"), b, "two numbers in [0, 1)")
+        check_int(k("batch_size"), self.batch_size, 1)
+        check_int(k("phi_batch_size"), self.phi_batch_size, 0)
+        check_int(k("inner_steps"), self.inner_steps, 1)
+        check_int(k("iterations"), self.iterations, 1)
+        check_number(k("lipschitz_penalty"), self.lipschitz_penalty, low=0.0, allowed="must be >= 0 (0 disables)")
+        check_number(k("ema_decay"), self.ema_decay, low=0.0, high=1.0, high_open=True,
+                     allowed="must be in [0, 1) (0 disables averaging)")
+        check_number(k("average_from"), self.average_from, low=0.0, high=1.0,
+                     allowed="must be in [0, 1] (1 disables tail averaging)")
+        check_int(k("log_every"), self.log_every, 1)
+
+    def lr_factor(self, k: int) -> float:
+        """Learning-rate multiplier at outer iteration k."""
+        if self.schedule == "constant" or self.iterations <= 1:
+            return 1.0
+        frac = min(k / (self.iterations - 1), 1.0)
+        r = self.lr_final / self.lr
+        if self.schedule == "exponential":
+            return r ** frac
+        return r + (1.0 - r) * 0.5 * (1.0 + math.cos(math.pi * frac))  # cosine
+
+
+@dataclass
+class DataSettings:
+    """Training samples."""
+
+    n_train: int = setting(100_000, "training samples: drawn from each of P and Q (train), joint samples "
+                                    "(x, y) of the conditional map (static filter)")
+
+    def check(self, prefix: str = "data") -> None:
+        check_int(_key(prefix, "n_train"), self.n_train, 2)
+
+
+@dataclass
+class TransportEvalSettings:
+    """`otm train`'s evaluation: energy distances, costs and map errors against exact references."""
+
+    n: int = setting(2000, "fresh samples for the energy distances and costs")
+    n_exact: int = setting(2000, "sample size of the exact LP reference (manifolds without a fast solver)")
+    n_reference: int = setting(1_000_000, "sample size of a fast exact solver (S1: circle quantiles)")
+    repeats: int = setting(5, "independent draws averaged for each energy distance and its noise floor")
+    trajectory_steps: int = setting(21, "points along each plotted geodesic")
+    every: int = setting(0, "score held-out samples every this many iterations and keep the best iterate "
+                            "(0: keep the last)")
+    select_from: float = setting(0.5, "the held-out selection starts at this fraction of the run")
+
+    def check(self, prefix: str = "eval") -> None:
+        for name in ("n", "n_exact", "n_reference", "trajectory_steps"):
+            check_int(_key(prefix, name), getattr(self, name), 2)
+        check_int(_key(prefix, "repeats"), self.repeats, 1)
+        check_int(_key(prefix, "every"), self.every, 0)
+        check_number(_key(prefix, "select_from"), self.select_from, low=0.0, high=1.0)
+
+
+@dataclass
+class FilterEvalSettings:
+    """`otm filter`'s evaluation against the exact posterior."""
+
+    repeats: int = setting(5, "independent pairs averaged for each energy-distance noise floor")
+    mode_radius: float = setting(0.5, "geodesic radius around a consistent state that counts as near it")
+    every: int = setting(250, "static filter: score the map against the exact posterior every this many "
+                              "iterations (0: at the end only)")
+
+    def check(self, prefix: str = "eval") -> None:
+        check_int(_key(prefix, "repeats"), self.repeats, 1)
+        check_number(_key(prefix, "mode_radius"), self.mode_radius, positive=True)
+        check_int(_key(prefix, "every"), self.every, 0)
+
+
+@dataclass
+class ModelSettings:
+    """The model group (conf/model/<name>.yaml): prior, sensor and, in dynamic mode, the dynamics.
+
+    Which keys a model reads depends on its sensor (``SENSORS``); the others stay null.
+    """
+
+    name: str = setting("s1_static", "the model's name (its YAML file)")
+    mode: str = setting("static", "static: one observation; dynamic: a sequence of steps")
+    sensor: str = setting("circle_range", f"one of {', '.join(SENSORS)}")
+    noise_std: float = setting(0.1, "observation noise std")
+    y: Any = setting(None, "the observation (a list, one number per observed value); null: a true state "
+                           "is drawn from the prior (seeded) and observed. Static mode only")
+    ell: Optional[float] = setting(None, "circle_range: distance of the robot from the room's centre, in [0, 1)")
+    x_low: Optional[float] = setting(None, "pose_range: the prior's x is uniform on [x_low, x_high]")
+    x_high: Optional[float] = setting(None, "pose_range: see x_low")
+    m0: Any = setting(None, "linear_gaussian: prior mean (manifold.dim numbers)")
+    P0: Any = setting(None, "linear_gaussian: prior covariance (dim x dim)")
+    H: Any = setting(None, "linear_gaussian: observation matrix (m x dim)")
+    plot_components: Any = setting(None, "rotation: the (row, column) entries of R to plot, 0-based")
+    process_std: Optional[float] = setting(None, "dynamic: process noise std of theta_{t+1} = theta_t + u + xi")
+    u_true: Optional[float] = setting(None, "dynamic: the true velocity, rad per step")
+    exact: Dict[str, int] = setting({}, "sizes of the exact reference posterior (keys depend on the sensor)")
+
+    def check(self, prefix: str = "model", manifold: str | None = None) -> None:
+        k = lambda name: _key(prefix, name)  # noqa: E731
+        require(self.sensor in SENSORS, k("sensor"), self.sensor, f"allowed: {', '.join(SENSORS)}")
+        home, keys, exact_keys = SENSORS[self.sensor]
+        if manifold is not None:
+            require(manifold == home, k("sensor"), self.sensor,
+                    f"lives on manifold {home}, not manifold.name={manifold} (a model picks its own manifold: "
+                    f"drop the manifold override)")
+        require(self.mode in FILTER_MODES, k("mode"), self.mode, f"allowed: {', '.join(FILTER_MODES)}")
+        check_number(k("noise_std"), self.noise_std, positive=True)
+        for name in ("ell", "x_low", "x_high", "m0", "P0", "H", "plot_components"):
+            if name not in keys:
+                require(getattr(self, name) is None, k(name), getattr(self, name),
+                        f"not read by sensor {self.sensor} (leave it null)")
+        if self.sensor == "circle_range":
+            check_number(k("ell"), self.ell, low=0.0, high=1.0, high_open=True,
+                         allowed="must lie in [0, 1) (the robot is inside the unit room)")
+        if self.sensor == "pose_range":
+            check_number(k("x_low"), self.x_low)
+            check_number(k("x_high"), self.x_high)
+            require(-1.0 <= self.x_low < self.x_high <= 1.0, k("x_high"), self.x_high,
+                    f"need -1 <= x_low={self.x_low} < x_high <= 1 (inside the room)")
+        pc = self.plot_components
+        if pc is not None:
+            ok = isinstance(pc, (list, tuple)) and len(pc) >= 1 and all(
+                isinstance(ij, (list, tuple)) and len(ij) == 2 and all(_is_int(v) and 0 <= v < 3 for v in ij)
+                for ij in pc)
+            require(ok, k("plot_components"), pc, "a list of [row, column] pairs in 0..2")
+        require(isinstance(self.exact, dict), k("exact"), self.exact, f"must hold {', '.join(exact_keys)}")
+        if self.mode == "static":
+            for name in exact_keys:
+                require(name in self.exact, k(f"exact.{name}"), None, "missing (the exact reference's size)")
+            for name, v in self.exact.items():
+                require(name in exact_keys, k(f"exact.{name}"), v, f"unknown key, allowed: {', '.join(exact_keys)}")
+                check_int(k(f"exact.{name}"), v, 2)
+        else:
+            require(self.sensor == "circle_range", k("sensor"), self.sensor,
+                    "dynamic mode is implemented for circle_range")
+            require(self.y is None, k("y"), self.y,
+                    "must be null in dynamic mode (every simulation draws its own truth and observations)")
+            check_number(k("process_std"), self.process_std, positive=True)
+            check_number(k("u_true"), self.u_true)
+
+
+@dataclass
+class SequentialSettings:
+    """The filters' particles and, in dynamic mode, the sequential OT filter's schedule."""
+
+    particles: int = setting(2000, "particles of every filter (static: prior particles mapped to the "
+                                   "posterior and weighted by SIR; dynamic: each filter's ensemble, on which "
+                                   "the OT map trains at every step)")
+    steps: int = setting(20, "dynamic: time steps per simulation")
+    simulations: int = setting(10, "dynamic: independent simulations averaged for the MSE (the paper's 10)")
+    u_assumed: Dict[str, float] = setting({}, "dynamic: setup name -> the velocity the filters assume (one "
+                                              "run of every filter per setup, same truths)")
+    iterations_first: int = setting(1000, "dynamic: training iterations at the first step (fresh networks); "
+                                          "later steps train optimizer.iterations")
+    lr_warm: float = setting(2e-4, "dynamic: Adam's learning rate at the warm-started steps")
+    warm_start: bool = setting(True, "dynamic: later steps start from the previous step's networks")
+    obs_per_particle: int = setting(30, "dynamic: simulated observations per particle in each step's "
+                                        "training pairs")
+
+    def check(self, prefix: str = "filter", dynamic: bool = False) -> None:
+        k = lambda name: _key(prefix, name)  # noqa: E731
+        check_int(k("particles"), self.particles, 2)
+        if not dynamic:
+            return
+        check_int(k("steps"), self.steps, 1)
+        check_int(k("simulations"), self.simulations, 1)
+        ua = self.u_assumed
+        require(isinstance(ua, dict) and len(ua) > 0 and all(_is_number(v) for v in ua.values()), k("u_assumed"),
+                ua, "must map setup names to the velocity the filters assume, e.g. {known: 0.1, unknown: 0.0}")
+        for name in ua:
+            require(isinstance(name, str) and name.isidentifier(), k("u_assumed"), ua,
+                    f"setup name {name!r} must be an identifier (letters, digits, _)")
+        check_int(k("iterations_first"), self.iterations_first, 1)
+        check_number(k("lr_warm"), self.lr_warm, positive=True)
+        require(isinstance(self.warm_start, bool), k("warm_start"), self.warm_start, "must be true or false")
+        check_int(k("obs_per_particle"), self.obs_per_particle, 1)
+
+
+# ---- the two commands --------------------------------------------------------------------
+
+
+@dataclass
+class RunSettings:
+    """Keys every command shares."""
+
+    seed: int = setting(0, "seeds every random stream of the run")
+    title: Optional[str] = setting(None, "figure title; null: each plot's default")
+    device: str = setting("cpu", "cpu | cuda (refused without a GPU) | auto (cuda when available)")
+    threads: int = setting(1, "torch CPU threads; 1 is fastest for width-32 networks (0: torch's default)")
+    compile: Any = setting("auto", "torch.compile the training steps: true | false | auto (runs of 2000 "
+                                   "outer iterations or more)")
+    resume: Optional[str] = setting(None, "a run folder to continue: resume=outputs/2026-12-14/10-00-00")
+    checkpoint_every: int = setting(500, "outer iterations between checkpoints (0: only at the end)")
+
+    def check_run(self) -> None:
+        check_int("seed", self.seed)
+        require(self.title is None or isinstance(self.title, str), "title", self.title, "must be null or a string")
+        require(self.device in DEVICES, "device", self.device, f"allowed: {', '.join(DEVICES)}")
+        check_int("threads", self.threads, 0)
+        require(isinstance(self.compile, bool) or self.compile == "auto", "compile", self.compile,
+                "allowed: true, false, auto (compile runs of 2000 outer iterations or more)")
+        check_int("checkpoint_every", self.checkpoint_every, 0)
+
+
+def resolve_device(value: str) -> str:
+    """``device``: cpu, cuda (refused where torch sees no GPU) or auto (cuda when available, else cpu)."""
+    require(value in DEVICES, "device", value, f"allowed: {', '.join(DEVICES)}")
+    import torch
+
+    if value == "auto":
+        picked = "cuda" if torch.cuda.is_available() else "cpu"
+        logging.getLogger(__name__).info("device=auto: using %s (torch.cuda.is_available() is %s)", picked,
+                                         picked == "cuda")
+        return picked
+    if value == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("device=cuda: torch.cuda.is_available() is False on this machine "
+                          f"(torch {torch.__version__}); use device=cpu or device=auto")
+    return value
+
+
+def _check_batches(opt: OptimizerSettings, n: int, what: str) -> None:
+    for name in ("batch_size", "phi_batch_size"):
+        require(getattr(opt, name) <= n, f"optimizer.{name}", getattr(opt, name), f"must be <= {what}={n}")
+
+
+@dataclass
+class _ProblemSettings(RunSettings):
+    """What both commands train on: a manifold, the networks and training samples."""
+
+    manifold: ManifoldSettings = field(default_factory=ManifoldSettings)
+    network: NetworkSettings = field(default_factory=NetworkSettings)
+    data: DataSettings = field(default_factory=DataSettings)
+
+
+@dataclass
+class TrainConfig(_ProblemSettings):
+    """`otm train`: learn the OT map between two distributions on a manifold."""
+
+    distribution: DistributionSettings = field(default_factory=DistributionSettings)
+    optimizer: OptimizerSettings = field(default_factory=OptimizerSettings)
+    eval: TransportEvalSettings = field(default_factory=TransportEvalSettings)
+
+    def check(self) -> "TrainConfig":
+        self.check_run()
+        for name in ("manifold", "network", "optimizer", "data", "eval"):
+            getattr(self, name).check(name)
+        _check_batches(self.optimizer, self.data.n_train, "data.n_train")
+        return self
+
+
+def filter_optimizer() -> OptimizerSettings:
+    """The filter's optimizer defaults: the phi-step takes batch_size (the dynamic filter trains on
+    its 1000 particles, and the static maps were measured this way)."""
+    return OptimizerSettings(phi_batch_size=0)
+
+
+@dataclass
+class FilterConfig(_ProblemSettings):
+    """`otm filter`: sample posteriors with conditional transport maps."""
+
+    model: ModelSettings = field(default_factory=ModelSettings)
+    optimizer: OptimizerSettings = field(default_factory=filter_optimizer)
+    eval: FilterEvalSettings = field(default_factory=FilterEvalSettings)
+    filter: SequentialSettings = field(default_factory=SequentialSettings)
+
+    @property
+    def dynamic(self) -> bool:
+        return self.model.mode == "dynamic"
+
+    def check(self) -> "FilterConfig":
+        self.check_run()
+        for name in ("manifold", "network", "optimizer", "eval"):
+            getattr(self, name).check(name)
+        self.model.check("model", manifold=self.manifold.name)
+        self.filter.check("filter", dynamic=self.dynamic)
+        if self.dynamic:
+            _check_batches(self.optimizer, self.filter.particles, "filter.particles")
+        else:
+            self.data.check("data")
+            _check_batches(self.optimizer, self.data.n_train, "data.n_train")
+        return self
+
+
+#: command -> its settings class (the schema of conf/<command>.yaml)
+COMMANDS: dict[str, type] = {"train": TrainConfig, "filter": FilterConfig}
+
+
+def register() -> None:
+    """Store the schemas in Hydra's ConfigStore (conf/<command>.yaml lists ``<command>_schema`` first)."""
+    from hydra.core.config_store import ConfigStore
+
+    cs = ConfigStore.instance()
+    for command, cls in COMMANDS.items():
+        cs.store(name=f"{command}_schema", node=cls)
+
+
+def from_config(cfg, cls: type) -> Any:
+    """The typed, checked settings of a composed config (a DictConfig or a plain mapping)."""
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    try:
+        merged = OmegaConf.merge(OmegaConf.structured(cls), cfg)
+        if "hydra" in merged:
+            merged = OmegaConf.masked_copy(merged, [k for k in merged if k != "hydra"])
+        settings = OmegaConf.to_object(merged)
+    except OmegaConfBaseException as e:
+        key = getattr(e, "full_key", None) or "config"
+        raise ConfigError(f"{key}: {str(e).splitlines()[0]}") from e
+    return settings.check()
+
+
+def describe(cls: type, prefix: str = "") -> list[tuple[str, str, str]]:
+    """(key, default, meaning) for every key of a settings class, nested groups flattened."""
+    rows = []
+    defaults = cls()
+    for f in fields(cls):
+        value = getattr(defaults, f.name)
+        key = _key(prefix, f.name)
+        if is_dataclass(value):
+            rows.extend(_describe_instance(value, key))
+        else:
+            rows.append((key, _yaml(value), f.metadata.get("help", "")))
+    return rows
+
+
+def _describe_instance(obj, prefix: str) -> list[tuple[str, str, str]]:
+    return [(_key(prefix, f.name), _yaml(getattr(obj, f.name)), f.metadata.get("help", "")) for f in fields(obj)]
+
+
+def _yaml(value) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, tuple):
+        value = list(value)
+    return str(value)

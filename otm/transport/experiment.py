@@ -1,0 +1,130 @@
+"""`otm train`'s problem: from typed settings to a trained, evaluated transport map."""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from otm import metrics
+from otm.distributions import DistributionConfigError, build_distribution
+from otm.manifolds import Manifold, build_manifold
+from otm.networks import build_networks
+from otm.settings import ConfigError, NetworkSettings, OptimizerSettings, TrainConfig, resolve_device
+from otm.transport.checkpoint import restore_trainer
+from otm.transport.compiled import resolve_compile
+from otm.transport.evaluate import evaluate_transport
+from otm.transport.maps import TransportMap
+from otm.transport.trainer import TrainData, Trainer
+
+log = logging.getLogger(__name__)
+
+
+def build_trainer(manifold: Manifold, net: NetworkSettings, opt: OptimizerSettings, seed: int, device,
+                  cond: torch.Tensor | None = None, compile: bool = False) -> Trainer:
+    """Seeded phi and U on ``device`` and their :class:`Trainer` (`otm train` and :mod:`otm.api`).
+
+    ``cond`` (n, m): training observations of a conditional map; the networks then read y in R^m,
+    standardised by these observations' mean and std (set before the trainer copies them for averaging).
+    """
+    cond_dim = 0 if cond is None else int(cond.shape[-1])
+    phi, field = build_networks(manifold, net, seed, device, cond_dim=cond_dim)
+    if cond is not None:
+        for module in (phi, field):
+            module.standardise_condition(cond.to(device))
+    return Trainer(manifold, phi, field, opt, seed=seed, device=device, compile=compile)
+
+
+class TransportExperiment:
+    """The manifold, P, Q and device of one `otm train` run."""
+
+    def __init__(self, settings: TrainConfig):
+        self.s = settings
+        self.device = torch.device(resolve_device(settings.device))
+        self.manifold = build_manifold(settings.manifold.name, **settings.manifold.params())
+        try:
+            self.source = build_distribution(self.manifold, settings.distribution.source, "distribution.source")
+            self.target = build_distribution(self.manifold, settings.distribution.target, "distribution.target")
+        except DistributionConfigError as e:
+            raise ConfigError(str(e)) from e
+        self.compile = resolve_compile(settings.compile, settings.optimizer.iterations)
+
+    def build(self) -> tuple[Trainer, TrainData]:
+        """Seeded networks, trainer and training data."""
+        s = self.s
+        if s.threads:
+            torch.set_num_threads(s.threads)
+        trainer = build_trainer(self.manifold, s.network, s.optimizer, s.seed, self.device, compile=self.compile)
+        trainer.meta = {"manifold": self.manifold.name, "network": asdict(s.network),
+                        "embed_dim": self.manifold.embed_dim, "tangent_dim": self.manifold.tangent_dim}
+        g = torch.Generator().manual_seed(s.seed)
+        data = TrainData(p=self.source.sample(s.data.n_train, g).to(self.device),
+                         q=self.target.sample(s.data.n_train, g).to(self.device))
+        return trainer, data
+
+    def held_out_score(self):
+        """score(phi, U) = ED(T(P'), Q') / floor + ED(T^-1(Q'), P') / floor on fixed held-out samples.
+
+        The held-out sets come from their own seed, independent of training and final evaluation.
+        """
+        ev = self.s.eval
+        g = torch.Generator().manual_seed(self.s.seed + 2)
+        n, m, dev = ev.n, self.manifold, self.device
+        p_val, q_val = self.source.sample(n, g).to(dev), self.target.sample(n, g).to(dev)
+        floor_q = metrics.noise_floor(m, lambda k: self.target.sample(k, g).to(dev), n, ev.repeats)
+        floor_p = metrics.noise_floor(m, lambda k: self.source.sample(k, g).to(dev), n, ev.repeats)
+
+        def score(phi, field) -> float:
+            tmap = TransportMap(m, phi, field)
+            return (metrics.energy_distance(m, tmap.forward(p_val), q_val) / floor_q
+                    + metrics.energy_distance(m, tmap.backward(q_val), p_val) / floor_p)
+
+        return score
+
+
+@dataclass
+class TransportResult:
+    """What a training run produced: metrics.json's numbers, samples.npz's arrays, the objective's history."""
+
+    manifold: Manifold
+    numbers: dict
+    samples: dict[str, np.ndarray]
+    history: dict[str, list]
+
+
+def train_transport(settings: TrainConfig, checkpoint: Path | None = None, resume: bool = False) -> TransportResult:
+    """Train (or, with ``resume``, continue from ``checkpoint``) the map of ``settings`` and evaluate it."""
+    exp = TransportExperiment(settings)
+    trainer, data = exp.build()
+    if resume:
+        restore_trainer(trainer, checkpoint, map_location=exp.device)
+        log.info("resumed from %s at iteration %d", checkpoint, trainer.iteration)
+    s = settings
+    log.info("training %s -> %s on %s, %d iterations", s.distribution.source.get("kind"),
+             s.distribution.target.get("kind"), exp.manifold, s.optimizer.iterations)
+    t0 = time.perf_counter()
+    score_fn = exp.held_out_score() if s.eval.every else None
+    trainer.fit(data, checkpoint_path=checkpoint, checkpoint_every=s.checkpoint_every, score_fn=score_fn,
+                score_every=s.eval.every, score_from=s.eval.select_from)
+    wall = time.perf_counter() - t0
+
+    phi, field = trainer.selected_networks()
+    if trainer.best is not None:
+        log.info("kept the iterate of iteration %d (held-out score %.2f)", trainer.best["iteration"],
+                 trainer.best["score"])
+    tmap = TransportMap(exp.manifold, phi.eval(), field.eval())
+    g = torch.Generator().manual_seed(s.seed + 1)
+    samples, numbers = evaluate_transport(exp.manifold, tmap, exp.source, exp.target, s.eval, g, exp.device)
+    numbers.update({"train_wall_time_s": wall, "iterations": trainer.iteration, "compiled": trainer.compiled,
+                    "selected_iteration": trainer.best["iteration"] if trainer.best else trainer.iteration,
+                    "final_objective": trainer.history.objective[-1] if trainer.history.objective else None,
+                    "seed": s.seed, "manifold": exp.manifold.name})
+    log.info("energy distance / floor: forward %.2f, backward %.2f; cost / exact: forward %.3f, backward %.3f",
+             numbers["ed_forward_ratio"], numbers["ed_backward_ratio"], numbers["cost_forward_ratio"],
+             numbers["cost_backward_ratio"])
+    history = {"iteration": trainer.history.iterations, "objective": trainer.history.objective}
+    return TransportResult(exp.manifold, numbers, samples, history)
