@@ -70,13 +70,16 @@ def _settings(conditional: bool, n: int, options: dict[str, Any]) -> tuple[Optim
     return settings, network
 
 
-def _points(manifold: Manifold, x, what: str, device=None) -> torch.Tensor:
-    """x as a float tensor of valid points (numpy or torch input)."""
+def _points(manifold: Manifold, x, what: str, device=None, min_points: int = 0) -> torch.Tensor:
+    """x as a float tensor of valid points (numpy or torch input), at least ``min_points`` of them."""
     t = torch.as_tensor(np.asarray(x) if not isinstance(x, torch.Tensor) else x)
     t = t.to(torch.get_default_dtype())
     if tuple(t.shape) == tuple(manifold.point_shape):
         shape = ", ".join(["n", *map(str, manifold.point_shape)])
         raise ValueError(f"{what}: expected a batch of points of shape ({shape}), got one point; pass {what}[None]")
+    if min_points and t.dim() and t.shape[0] < min_points:
+        got = "no points" if t.shape[0] == 0 else f"{t.shape[0]} point(s)"
+        raise ValueError(f"{what}: {got} (got shape {tuple(t.shape)}); need at least {min_points} points")
     reason = manifold.validate_points(t.detach().cpu())
     if reason is not None:
         raise ValueError(f"{what}: {reason}")
@@ -85,7 +88,10 @@ def _points(manifold: Manifold, x, what: str, device=None) -> torch.Tensor:
 
 def _observations(y, n: int, what: str) -> torch.Tensor:
     t = torch.as_tensor(np.asarray(y) if not isinstance(y, torch.Tensor) else y).to(torch.get_default_dtype())
-    t = t.reshape(t.shape[0], -1) if t.dim() else t.reshape(1, 1)
+    if t.dim() not in (1, 2) or (t.dim() == 2 and t.shape[1] == 0):
+        raise ValueError(f"{what}: expected shape ({n},) or ({n}, m), one observation of m numbers per point, "
+                         f"got shape {tuple(t.shape)}")
+    t = t[:, None] if t.dim() == 1 else t
     if t.shape[0] != n:
         raise ValueError(f"{what}: {t.shape[0]} observations for {n} points (one row per point)")
     if not torch.isfinite(t).all():
@@ -152,18 +158,33 @@ class ConditionalFit(_Fit):
         self.map = ConditionalMap(manifold, self.field, self.phi)
         self.obs_dim = self.field.cond_dim
 
+    def _condition(self, y, n: int, what: str, dtype) -> torch.Tensor:
+        """y as (1 or n, obs_dim) observations, refused with a message naming ``what`` otherwise."""
+        yy = torch.as_tensor(np.asarray(y) if not isinstance(y, torch.Tensor) else y, dtype=dtype)
+        m = self.obs_dim
+        if yy.dim() > 2 or (yy.dim() == 2 and yy.shape[1] != m) or yy.numel() == 0 or yy.numel() % m:
+            raise ValueError(f"{what}: {yy.numel()} number(s) of shape {tuple(yy.shape)}, but this map's "
+                             f"observations have obs_dim={m}: give one observation ({m},) or one per point ({n}, {m})")
+        yy = yy.reshape(-1, m)
+        if yy.shape[0] not in (1, n):
+            raise ValueError(f"{what}: {yy.shape[0]} observations for {n} points (give one, or one per point; "
+                             f"obs_dim={m})")
+        if not torch.isfinite(yy).all():
+            raise ValueError(f"{what}: non-finite value in {yy.tolist() if yy.numel() <= 8 else 'the observations'}")
+        return yy
+
+    def _apply(self, x, y, what: str):
+        z = _points(self.manifold, x, "x", self.device)
+        yy = self._condition(y, z.shape[0], what, z.dtype)
+        return _like(self.map.apply(z, yy.to(self.device)), x)
+
     def apply(self, x, y):
         """exp_x(-U(x, y)): ``y`` is one observation (m,), broadcast to every x, or one per point (n, m)."""
-        z = _points(self.manifold, x, "x", self.device)
-        yy = torch.as_tensor(np.asarray(y) if not isinstance(y, torch.Tensor) else y, dtype=z.dtype)
-        yy = yy.reshape(-1, self.obs_dim)
-        if yy.shape[0] not in (1, z.shape[0]):
-            raise ValueError(f"y: {yy.shape[0]} observations for {z.shape[0]} points (give one, or one per point)")
-        return _like(self.map.apply(z, yy.to(self.device)), x)
+        return self._apply(x, y, "y")
 
     def sample_posterior(self, x_prior, y_obs):
         """Posterior particles for the observation y_obs (m,) from prior particles x_prior (n, ...)."""
-        return self.apply(x_prior, y_obs)
+        return self._apply(x_prior, y_obs, "y_obs")
 
     __call__ = apply
 
@@ -216,8 +237,8 @@ def fit_transport(manifold: Manifold, source, target, *, iterations: int | None 
     ``compile``: torch.compile the training steps, True, False or "auto" (None: the run default,
     auto: from 2000 iterations, where the 20-30 s first compile is won back).
     """
-    p = _points(manifold, source, "source")
-    q = _points(manifold, target, "target")
+    p = _points(manifold, source, "source", min_points=2)
+    q = _points(manifold, target, "target", min_points=2)
     n = min(p.shape[0], q.shape[0])
     settings, network = _settings(False, n, dict(options, iterations=iterations, batch_size=batch_size,
                                                  lr=lr, width=width, blocks=blocks))
@@ -234,7 +255,7 @@ def fit_conditional(manifold: Manifold, x_samples, y_samples, *, iterations: int
     observation): phi(x, y) trains on the pairs, U(x, y) on the independent coupling (y shuffled),
     as `otm filter` does (eq. max-min-OT-FPF). ``y_samples``: shape (n,) or (n, m).
     """
-    x = _points(manifold, x_samples, "x_samples")
+    x = _points(manifold, x_samples, "x_samples", min_points=2)
     y = _observations(y_samples, x.shape[0], "y_samples")
     settings, network = _settings(True, x.shape[0], dict(options, iterations=iterations, batch_size=batch_size,
                                                          lr=lr, width=width, blocks=blocks))

@@ -79,29 +79,81 @@ def split_overrides(args: list[str]) -> list[str]:
     return out
 
 
-def _resume_overrides(args: list[str]) -> list[str]:
-    """Turn `resume=DIR` into DIR's original overrides, run in DIR itself."""
-    from otm.rundir import RunDir
+def _value(args: list[str], key: str) -> str | None:
+    """The value of the last ``key=value`` among the overrides, or None."""
+    values = [a.split("=", 1)[1] for a in split_overrides(args) if a.split("=", 1)[0].lstrip("+") == key]
+    return values[-1] if values else None
 
-    resume = [a for a in args if a.startswith("resume=")]
-    if not resume:
+
+def _resume_overrides(args: list[str]) -> list[str]:
+    """Turn `resume=DIR` into DIR's original overrides (the ones given here replace theirs), run in DIR."""
+    from otm.rundir import RunDir, merge_overrides
+
+    resume = _value(args, "resume")
+    if resume is None:
         return args
-    run = RunDir(Path(resume[-1].split("=", 1)[1]).expanduser())
+    run = RunDir(Path(resume).expanduser())
     saved = run.saved_overrides()
     if saved is None:
         _fail(f"resume={run.path}: not a run folder (no .hydra/overrides.yaml)")
-    if not run.checkpoint.is_file():
-        _fail(f"resume={run.path}: no checkpoint.pt to resume from")
     previous = [o for o in saved if not o.startswith(("resume=", "hydra.run.dir="))]
-    rest = [a for a in args if not a.startswith("resume=")]
+    rest = [a for a in args if not a.startswith(("resume=", "hydra.run.dir="))]
     path = run.path.resolve()
-    return [*previous, *rest, f"resume={path}", f"hydra.run.dir={path}"]
+    flags = [a for a in rest if a not in split_overrides(rest)]
+    return [*flags, *merge_overrides(previous, split_overrides(rest)), f"resume={path}", f"hydra.run.dir={path}"]
 
 
-def _explicit_run_dir(args: list[str]) -> Path | None:
-    """hydra.run.dir=... from the command line (the last one), for a single run."""
-    dirs = [a.split("=", 1)[1] for a in args if a.startswith("hydra.run.dir=")]
-    return Path(dirs[-1]).expanduser() if dirs and not {"-m", "--multirun"} & set(args) else None
+#: flags after which Hydra runs nothing (it prints a config, help or completion)
+_NO_RUN_FLAGS = {"-c", "--cfg", "-i", "--info", "-sc", "--shell-completion", "--hydra-help", "--version"}
+
+
+def _claim_run_dir(name: str, args: list[str]):
+    """Before Hydra writes anything: the single run's folder, taken (locked) for this process and
+    checked against the run it may hold. Returns (args, the RunDir, whether this call created it);
+    (args, None, False) when Hydra will run nothing or runs a sweep (each job locks its own folder)."""
+    from otm.rundir import RunDir, RunDirError, claim_new
+
+    if any(a.split("=", 1)[0] in _NO_RUN_FLAGS for a in args):
+        return args, None, False
+    if {"-m", "--multirun"} & set(args):
+        if _value(args, "hydra.sweep.dir") is None:
+            try:  # a sweep started in the same second as another gets a folder of its own
+                args = [*args, f"hydra.sweep.dir={claim_new('multirun')}"]
+            except OSError as e:
+                _fail(f"hydra.sweep.dir: cannot create multirun/ here ({e.strerror or e})")
+        return args, None, False
+    explicit = _value(args, "hydra.run.dir")
+    created = explicit is None
+    try:
+        path = claim_new() if created else Path(explicit).expanduser()
+    except OSError as e:
+        _fail(f"hydra.run.dir: cannot create outputs/ here ({e.strerror or e})")
+    if created:
+        args = [*args, f"hydra.run.dir={path}"]
+    run = RunDir(path)
+    existed = run.path.exists()
+    try:
+        run.lock()
+    except RunDirError as e:
+        _fail(str(e))
+    if run.stale_lock:
+        sys.stderr.write(f"otm: replaced the stale lock of pid {run.stale_lock.get('pid')} (no longer running) "
+                         f"in {run.path}\n")
+    return args, run, created or not existed
+
+
+def _admit(name: str, args: list[str], run) -> None:
+    """Refuse (exit 2) or finish early (exit 0) before Hydra rewrites the folder's .hydra/ files."""
+    cmd = _command(name)
+    force = (_value(args, "force") or "false").lower() == "true"
+    admission = run.admit(name, split_overrides(args), cmd.EXTENDABLE, resume=_value(args, "resume") is not None,
+                          force=force)
+    if admission.refusal or admission.done:
+        run.unlock()
+        if admission.refusal:
+            _fail(admission.refusal)
+        sys.stderr.write(f"otm: {admission.done}\n")
+        sys.exit(0)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -130,16 +182,11 @@ def _main(argv: list[str] | None = None) -> None:
                                                 for a in args):
         # Hydra takes one of -m and --cfg; `otm train -m hydra/launcher=... --cfg hydra` shows the sweep's config
         args = ["hydra.mode=MULTIRUN", *(a for a in args if a not in ("-m", "--multirun"))]
-    resuming = any(a.startswith("resume=") for a in args)
+    args = ["force=true" if a in ("+force", "+force=true") else a for a in args]  # the flag as users write it
     args = _resume_overrides(args)
-    explicit = None if resuming else _explicit_run_dir(args)
-    if explicit is not None:
-        from otm.rundir import RunDir
-
-        # before Hydra writes its .hydra/ files over the earlier run's
-        refusal = RunDir(explicit).admit(name, split_overrides(args)).refusal
-        if refusal:
-            _fail(refusal)
+    args, run, created = _claim_run_dir(name, args)
+    if run is not None:
+        _admit(name, args, run)
     import hydra
 
     from otm.commands.task import make_task
@@ -148,12 +195,17 @@ def _main(argv: list[str] | None = None) -> None:
     register()
     cmd = _command(name)
     sys.argv = [f"otm-{name}", *args]
-    task = make_task(name, cmd.SETTINGS, cmd.execute, cmd.KEY_METRIC)
+    task = make_task(name, cmd.SETTINGS, cmd.execute, cmd.KEY_METRIC, cmd.EXTENDABLE)
     full_error = "HYDRA_FULL_ERROR" in os.environ
     os.environ["HYDRA_FULL_ERROR"] = "1"  # Hydra raises its errors instead of printing them: one line below
+    code = 0
     try:
         hydra.main(config_path=str(conf_dir()), config_name=name, version_base="1.3")(task)()
+    except SystemExit as e:
+        code = e.code
+        raise
     except Exception as e:
+        code = EXIT_USAGE
         line = composition_error(e)
         if line is None or full_error:
             raise
@@ -161,6 +213,10 @@ def _main(argv: list[str] | None = None) -> None:
     finally:
         if not full_error:
             os.environ.pop("HYDRA_FULL_ERROR", None)
+        if run is not None:
+            run.unlock()
+            if created and code == EXIT_USAGE:
+                run.discard_if_empty()  # a folder made for a run refused at start-up
 
 
 def composition_error(error: BaseException) -> str | None:

@@ -355,6 +355,7 @@ class RunSettings:
     compile: Any = setting("auto", "torch.compile the training steps: true | false | auto (runs of 2000 "
                                    "outer iterations or more)")
     resume: Optional[str] = setting(None, "a run folder to continue: resume=outputs/2026-12-14/10-00-00")
+    force: bool = setting(False, "with resume=: evaluate a finished run again")
     checkpoint_every: int = setting(500, "outer iterations between checkpoints (0: only at the end)")
 
     def check_run(self) -> None:
@@ -365,6 +366,7 @@ class RunSettings:
         require(isinstance(self.compile, bool) or self.compile == "auto", "compile", self.compile,
                 "allowed: true, false, auto (compile runs of 2000 outer iterations or more)")
         check_int("checkpoint_every", self.checkpoint_every, 0)
+        require(isinstance(self.force, bool), "force", self.force, "must be true or false")
 
 
 def resolve_device(value: str) -> str:

@@ -87,7 +87,9 @@ def _networks(path: Path):
 
 @pytest.mark.slow
 def test_sigterm_then_resume_equals_uninterrupted_run(workdir):
-    args = [*TINY, "optimizer.iterations=400", "checkpoint_every=10", "optimizer.log_every=10"]
+    # log_every 7 against checkpoints every 10: the stop falls inside a logging interval, whose partial
+    # sum of J the checkpoint carries, so the resumed history equals the uninterrupted one
+    args = [*TINY, "optimizer.iterations=400", "checkpoint_every=10", "optimizer.log_every=7"]
     full = workdir / "full"
     run_otm(["train", *args, f"hydra.run.dir={full}"], workdir)
 
@@ -98,9 +100,13 @@ def test_sigterm_then_resume_equals_uninterrupted_run(workdir):
     stopped_at = torch.load(cut / "checkpoint.pt", weights_only=True)["trainer"]["iteration"]
     assert 0 < stopped_at < 400
 
+    first_part = torch.load(cut / "checkpoint.pt", weights_only=True)["trainer"]["train_seconds"]
     run_otm(["train", f"resume={cut}"], workdir)
     a, b = _networks(full / "checkpoint.pt"), _networks(cut / "checkpoint.pt")
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert json.loads((cut / "history.json").read_text()) == json.loads((full / "history.json").read_text())
+    # the training time counts both sessions
+    assert json.loads((cut / "metrics.json").read_text())["train_wall_time_s"] > first_part > 0
 
 
 @pytest.mark.slow
@@ -193,7 +199,7 @@ def test_resume_refuses_code_payload_and_corrupt_checkpoint(workdir):
     good = ckpt.read_bytes()
     for bad in (pickle.dumps({"trainer": Payload()}), good[: len(good) // 3]):
         ckpt.write_bytes(bad)
-        proc = run_otm(["train", f"resume={run_dir}"], workdir, check=False)
+        proc = run_otm(["train", f"resume={run_dir}", "force=true"], workdir, check=False)
         assert proc.returncode == 2
         assert "checkpoint.pt" in _one_error_line(proc)
         assert ckpt.read_bytes() == bad  # refused, nothing overwritten

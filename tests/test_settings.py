@@ -108,3 +108,12 @@ def test_split_overrides_drops_hydra_flags_and_their_values():
     args = ["-m", "seed=0,1", "--config-dir", "/x", "--cfg", "job", "optimizer.lr=1e-3", "+experiment=a",
             "~title", "--resolve"]
     assert split_overrides(args) == ["seed=0,1", "optimizer.lr=1e-3", "+experiment=a", "~title"]
+
+
+def test_resume_overrides_replace_the_runs_own_once_each():
+    from otm.rundir import merge_overrides
+
+    before = ["seed=1", "filter.simulations=2", "optimizer.lr=0.1", "filter.simulations=1"]
+    assert merge_overrides(before, ["filter.simulations=3", "+title=x", "filter.simulations=4"]) == [
+        "seed=1", "filter.simulations=4", "optimizer.lr=0.1", "+title=x"]
+    assert merge_overrides(before, []) == before

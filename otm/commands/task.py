@@ -9,11 +9,14 @@ summary lists it; a signal still stops the sweep.
 from __future__ import annotations
 
 import logging
+import signal
 import sys
+import threading
 from collections.abc import Callable
+from contextlib import contextmanager
 from pathlib import Path
 
-from otm.rundir import RunDir
+from otm.rundir import RunDir, RunDirError
 
 EXIT_USAGE = 2
 
@@ -22,6 +25,31 @@ log = logging.getLogger("otm")
 
 class Refused(Exception):
     """The run folder holds another run: nothing is written there."""
+
+
+class Stopped(Exception):
+    """SIGINT/SIGTERM outside training (while evaluating or plotting); the trainer handles its own."""
+
+    def __init__(self, signum: int):
+        super().__init__(f"stopped by signal {signum} after training (while evaluating or writing results)")
+        self.signum, self.iteration = signum, None
+
+
+@contextmanager
+def stop_on_signals():
+    """SIGINT and SIGTERM raise :class:`Stopped` (the trainer swaps in its own handler while it trains)."""
+    def handler(signum, frame):
+        raise Stopped(signum)
+
+    old = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old[sig] = signal.signal(sig, handler)
+    try:
+        yield
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
 
 
 def say(level: int, msg: str, exc_info=None) -> None:
@@ -39,10 +67,11 @@ def _is_usage(error: Exception) -> bool:
     from otm.settings import ConfigError
     from otm.transport.checkpoint import CheckpointError
 
-    return isinstance(error, (ConfigError, CheckpointError, Refused))
+    return isinstance(error, (ConfigError, CheckpointError, Refused, RunDirError))
 
 
-def make_task(command: str, settings_cls: type, execute: Callable[..., dict], key_metric: str):
+def make_task(command: str, settings_cls: type, execute: Callable[..., dict], key_metric: str,
+              extendable: tuple[str, ...] = ()):
     """The Hydra task of `otm command`: ``execute(settings, run, resume) -> numbers`` does the work;
     the task returns ``numbers[key_metric]`` (what a sweeper minimises)."""
 
@@ -57,28 +86,37 @@ def make_task(command: str, settings_cls: type, execute: Callable[..., dict], ke
         run = RunDir(hc.runtime.output_dir)
         multirun = hc.mode == RunMode.MULTIRUN
         overrides = [str(o) for o in hc.overrides.task]
-        started = False
+        started = locked = False
         try:
-            settings = from_config(cfg, settings_cls)
-            resume = bool(settings.resume)
-            if not resume:
-                admission = run.admit(command, overrides)
+            with stop_on_signals():
+                locked = run.lock()  # False: the CLI took it for this process already
+                if run.stale_lock:
+                    say(logging.WARNING, f"replaced the stale lock of pid {run.stale_lock.get('pid')} (no longer "
+                        f"running) in {run.path}")
+                settings = from_config(cfg, settings_cls)
+                admission = run.admit(command, overrides, extendable, resume=bool(settings.resume),
+                                      force=settings.force)
                 if admission.refusal:
                     raise Refused(admission.refusal)
-                if admission.resume:
-                    resume = True
+                if admission.done:
+                    say(logging.INFO, admission.done)
+                    return (run.state() or {}).get(key_metric)
+                resume = admission.resume
+                if resume and not settings.resume:
                     say(logging.INFO, f"resuming the interrupted run in {run.path} ({admission.how})")
-            if not resume:  # a resumed run keeps its status (and the overrides there) until it ends
-                run.start(command, overrides)
-                started = True
-            numbers = execute(settings, run, resume)
-            return numbers.get(key_metric)
-        except TrainingInterrupted as e:
-            run.interrupt(command, str(e), overrides, e.iteration, e.signum)
+                if not resume:  # a resumed run keeps its status (and the overrides there) until it ends
+                    run.start(command, overrides)
+                    started = True
+                numbers = execute(settings, run, resume)
+                run.finish(command, numbers, overrides)
+                return numbers.get(key_metric)
+        except (TrainingInterrupted, Stopped) as e:
+            if run.checkpoint.exists():
+                run.interrupt(command, str(e), overrides, e.iteration, e.signum)
             again = ("the same sweep again into its folder" if multirun
                      else f"the same command again with hydra.run.dir={run.path}")
             say(logging.WARNING, f"{e}; checkpoint saved. Resume with: otm {command} resume={run.path} "
-                f"(or {again})")
+                f"(or {again})" if run.checkpoint.exists() else f"{e}; nothing was saved")
             sys.exit(128 + e.signum)
         except NumericalFault as e:
             kept = (f"the last good checkpoint is kept in {run.path}" if run.checkpoint.exists()
@@ -97,11 +135,14 @@ def make_task(command: str, settings_cls: type, execute: Callable[..., dict], ke
                 raise
             else:
                 say(logging.ERROR, f"error: {type(e).__name__}: {e} (traceback in the job's log)", exc_info=e)
-            if started or (multirun and not isinstance(e, Refused)):
+            if started or (multirun and not isinstance(e, (Refused, RunDirError))):
                 run.fail(command, str(e) if usage else f"{type(e).__name__}: {e}", overrides,
                          getattr(e, "iteration", None))
             if usage and not multirun:
                 sys.exit(EXIT_USAGE)
+        finally:
+            if locked:
+                run.unlock()
         return None
 
     return task

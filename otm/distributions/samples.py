@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +21,13 @@ class SampleFileError(ValueError):
 def _read_csv(path: Path) -> np.ndarray:
     """Rows of comma-separated numbers; blank lines and lines starting with # are skipped."""
     rows, width = [], None
-    for line_no, line in enumerate(path.read_text().splitlines(), start=1):
+    raw = path.read_bytes()
+    try:
+        text_all = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        raise SampleFileError(f"{path}: not a text file (byte {raw[e.start]:#04x} at offset {e.start} is not "
+                              f"UTF-8); a .csv must hold comma-separated numbers, one point per row") from None
+    for line_no, line in enumerate(text_all.splitlines(), start=1):
         text = line.strip()
         if not text or text.startswith("#"):
             continue
@@ -47,21 +55,46 @@ def _is_float(text: str) -> bool:
         return False
 
 
+#: the first bytes of a file written by np.save (.npy) and of a zip archive (np.savez, .npz)
+_MAGIC = {".npy": (b"\x93NUMPY", "a NumPy .npy file (np.save)"), ".npz": (b"PK", "a NumPy .npz archive (np.savez)")}
+
+
 def _read_array(path: Path) -> np.ndarray:
     suffix = path.suffix.lower()
-    if suffix == ".csv":
-        return _read_csv(path)
-    if suffix not in (".npy", ".npz"):
+    if suffix not in (".npy", ".npz", ".csv"):
         raise SampleFileError(f"{path}: unsupported file type {suffix!r} (use .npy, .npz or .csv)")
     try:
+        size = path.stat().st_size
+        if size == 0:
+            what = _MAGIC[suffix][1] if suffix in _MAGIC else "comma-separated numbers, one point per row"
+            raise SampleFileError(f"{path}: empty file (0 bytes); expected {what}")
+        if suffix == ".csv":
+            return _read_csv(path)
+        magic, what = _MAGIC[suffix]
+        with path.open("rb") as f:
+            head = f.read(len(magic))
+        if head != magic:
+            raise SampleFileError(f"{path}: not {what}: it does not start with the {suffix} header")
         if suffix == ".npy":
             arr = np.load(path, allow_pickle=False)
         else:
             with np.load(path, allow_pickle=False) as z:
                 keys = list(z.files)
+                if not keys:
+                    raise SampleFileError(f"{path}: holds no arrays; save the samples with np.savez(path, samples=x)")
                 arr = z["samples" if "samples" in keys else keys[0]] if len(keys) == 1 or "samples" in keys else None
-    except (ValueError, OSError) as e:
-        raise SampleFileError(f"{path}: cannot be read as {suffix} ({e})") from e
+    except SampleFileError:
+        raise
+    except ValueError as e:
+        if "allow_pickle" in str(e) or "pickled" in str(e):
+            raise SampleFileError(f"{path}: holds a pickled object array, which is not read (allow_pickle=False); "
+                                  f"save a numeric array, e.g. np.save(path, x.astype(float))") from None
+        raise SampleFileError(f"{path}: cannot be read as {suffix} ({e})") from None
+    except (EOFError, zipfile.BadZipFile, zlib.error) as e:
+        raise SampleFileError(f"{path}: cannot be read as {suffix}, the file looks truncated or damaged "
+                              f"({type(e).__name__}: {e})") from None
+    except OSError as e:
+        raise SampleFileError(f"{path}: cannot be read ({e.strerror or e})") from None
     if arr is None:
         raise SampleFileError(f"{path}: holds arrays {keys}; keep one, or name it 'samples'")
     if not np.issubdtype(arr.dtype, np.number) or np.issubdtype(arr.dtype, np.complexfloating):
@@ -77,6 +110,8 @@ def load_samples(manifold: Manifold, path: str | Path) -> torch.Tensor:
     and rotations must be orthogonal with det 1 (tolerance 1e-4); rows are counted from 1.
     """
     path = Path(path).expanduser()
+    if path.is_dir():
+        raise SampleFileError(f"{path}: is a directory; give a .npy, .npz or .csv file of samples")
     if not path.is_file():
         raise SampleFileError(f"{path}: no such file")
     arr = _read_array(path)

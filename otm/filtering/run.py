@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import json
 import logging
+import math
+import math
 import signal
 import threading
 import time
@@ -37,8 +39,9 @@ from otm.manifolds import build_manifold
 from otm.manifolds.circle import TWO_PI, angle_diff, wrap_angle
 from otm.metrics import energy_distance, noise_floor
 from otm.networks import build_networks
+from otm.resources import check_memory
 from otm.rundir import HISTORY, RunDir
-from otm.settings import FilterConfig, require, resolve_device
+from otm.settings import ConfigError, FilterConfig, require, resolve_device
 from otm.transport.checkpoint import (CheckpointError, check_compatible, load_checkpoint, restore_trainer,
                                       save_checkpoint)
 from otm.transport.compiled import resolve_compile
@@ -99,7 +102,56 @@ def _observation_setting(y, m: int) -> torch.Tensor | None:
     require(isinstance(y, (list, tuple)) and all(_number(v) for v in y), "model.y", y,
             f"must be null or a list of {m} numbers (this model observes {m} value(s))")
     require(len(y) == m, "model.y", y, f"must have length {m} (the model's observation dimension), got {len(y)}")
-    return torch.tensor([float(v) for v in y])
+    t = torch.tensor([float(v) for v in y])
+    require(bool(torch.isfinite(t).all()), "model.y", list(y),
+            f"must be finite numbers (no nan or inf, |y| < {torch.finfo(t.dtype).max:.1e}), or null to simulate one")
+    return t
+
+
+#: how many nats an observation's log-evidence may fall below the least likely simulated reading
+EVIDENCE_MARGIN = 20.0
+#: simulated readings (prior draws observed through the model) the observation is compared with
+EVIDENCE_READINGS = 200
+
+
+def _log_evidence(model, y: torch.Tensor, x: torch.Tensor) -> float:
+    """Monte-Carlo log p(y) = log mean_i p(y | x_i) over the particles x (float64)."""
+    ll = model.log_likelihood(y.double(), x).double()
+    return float(torch.logsumexp(ll, 0) - math.log(ll.numel()))
+
+
+def check_observation(model, y: torch.Tensor, prior_particles: torch.Tensor,
+                      generator: torch.Generator | None = None, key: str = "model.y", refuse: bool = True,
+                      margin: float = EVIDENCE_MARGIN, readings: int = EVIDENCE_READINGS) -> dict:
+    """How likely the model makes the observation y: its log-evidence next to simulated readings'.
+
+    log p(y) ~= logmeanexp_i log p(y | x_i) over the prior particles, and the same for ``readings``
+    observations y_j = model.observe(x_j) of fresh prior draws x_j. A y more than ``margin`` nats
+    below the least likely y_j no state of the prior explains (wrong units, noise_std too small):
+    ConfigError naming ``key`` when ``refuse``, else a warning; below the least likely but within the
+    margin, a warning. Returns observation_log_evidence, observation_evidence_quantile (the fraction of
+    simulated readings with lower evidence) and the simulated range, for the run's numbers.
+    """
+    g = torch.Generator().manual_seed(0) if generator is None else generator
+    x = prior_particles.detach().cpu().double()
+    sims = model.observe(model.sample_prior(readings, g).double(), g)      # (readings, m)
+    sim_ev = torch.tensor([_log_evidence(model, yj, x) for yj in sims], dtype=torch.float64)
+    ev = _log_evidence(model, torch.as_tensor(y).detach().cpu(), x)
+    lo, hi = float(sim_ev.min()), float(sim_ev.max())
+    out = {"observation_log_evidence": ev,
+           "observation_evidence_quantile": float((sim_ev < ev).double().mean()),
+           "observation_simulated_log_evidence": [lo, float(sim_ev.median()), hi]}
+    if not ev >= lo - margin:  # also a nan or -inf evidence
+        y_list = [round(v, 6) for v in torch.as_tensor(y).reshape(-1).tolist()]
+        msg = (f"{key}={y_list}: no state of the prior makes this reading likely (log-evidence {ev:.3g}; "
+               f"simulated readings {lo:.3g} to {hi:.3g}); check the units or model.noise_std")
+        if refuse:
+            raise ConfigError(msg)
+        log.warning("%s", msg)
+    elif ev < lo:
+        log.warning("%s: an unlikely reading: log-evidence %.3g is below all %d simulated readings (%.3g to %.3g)",
+                    key, ev, readings, lo, hi)
+    return out
 
 
 class FilterExperiment:
@@ -118,6 +170,22 @@ class FilterExperiment:
         later = self.opt.iterations if f.warm_start else f.iterations_first
         total = f.iterations_first + (f.steps - 1) * later if settings.dynamic else self.opt.iterations
         self.compile = resolve_compile(settings.compile, total)
+        check_memory(self.memory_needs())
+
+    def memory_needs(self) -> list[tuple[str, object, float]]:
+        """(key, value, bytes) of the large allocations: training pairs, particles, the exact reference."""
+        cfg, f = self.cfg, self.cfg.filter
+        pair = 8 * (max(1, math.prod(self.manifold.point_shape)) + self.model.obs_dim)  # float64 bytes
+        if cfg.dynamic:
+            # every simulation's particles with obs_per_particle observations each, and the trajectories
+            train = f.simulations * f.particles * f.obs_per_particle * pair * 4
+            return [("filter.particles", f.particles, train + 3 * f.simulations * (f.steps + 1) * f.particles * pair)]
+        # the exact reference: as many points as the product of its sizes (a grid, or weighted proposals)
+        exact_points = math.prod(cfg.model.exact.values()) if cfg.model.exact else 0
+        return [("data.n_train", cfg.data.n_train, 4 * cfg.data.n_train * pair),
+                ("filter.particles", f.particles, 4 * f.particles * pair * (2 * cfg.eval.repeats + 2)),
+                ("model.exact", "{" + ", ".join(f"{k}: {v}" for k, v in cfg.model.exact.items()) + "}",
+                 6 * exact_points * pair)]
 
     def networks(self, seed: int, runs: int = 1):
         """Fresh seeded conditional networks (phi, U) on the device, ``runs`` of them stacked."""
@@ -272,6 +340,8 @@ def run_static(exp: FilterExperiment, run: RunDir, resume: bool = False) -> dict
     out_dir = run.path
     y, x_true = _observation(exp)
     prior = model.sample_prior(n, _generator(exp.seed, "particles"))
+    # a reading no state explains gives a meaningless posterior: refuse it before training
+    evidence = check_observation(model, y, prior, _generator(exp.seed, "evidence"), refuse=exp.y is not None)
     data = joint_training_data(model, cfg.data.n_train, _generator(exp.seed, "train"))
 
     phi, field = exp.networks(exp.seed)
@@ -316,10 +386,8 @@ def run_static(exp: FilterExperiment, run: RunDir, resume: bool = False) -> dict
         run.write_json(HISTORY, {"iteration": tr.history.iterations, "objective": tr.history.objective,
                                  "monitor": monitored})
 
-    t0 = time.perf_counter()
     trainer.fit(exp.to_device(data), checkpoint_path=ckpt, checkpoint_every=cfg.checkpoint_every,
                 monitor=monitor, monitor_every=cfg.eval.every)
-    wall = time.perf_counter() - t0
 
     ots = apply_map(trainer)
     ot = ots[0]
@@ -333,6 +401,7 @@ def run_static(exp: FilterExperiment, run: RunDir, resume: bool = False) -> dict
         numbers[f"ed_{key}"], numbers[f"ed_{key}_ratio"] = ed_ratio(pts)
     numbers["ed_floor"] = floor
     numbers.update(extra)
+    numbers.update(evidence)
 
     modes = None
     if s.sensor == "circle_range" and float(y[0]) > 0 and model.ell > 0:
@@ -350,7 +419,8 @@ def run_static(exp: FilterExperiment, run: RunDir, resume: bool = False) -> dict
         for key, pts in (("ot", ot), ("sir", sir)):
             numbers[f"{key}_mean"] = pts.double().mean(0).tolist()
             numbers[f"{key}_cov"] = torch.atleast_2d(torch.cov(pts.double().T)).tolist()
-    numbers.update({"train_wall_time_s": wall, "iterations": trainer.iteration, "compiled": trainer.compiled,
+    numbers.update({"train_wall_time_s": trainer.train_seconds, "iterations": trainer.iteration,
+                    "compiled": trainer.compiled,
                     "final_objective": trainer.history.objective[-1] if trainer.history.objective else None,
                     "seed": exp.seed, "key_metric": numbers["ed_ot_ratio"]})
     numbers["stability"] = _stability(monitored)

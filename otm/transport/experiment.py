@@ -3,17 +3,18 @@
 from __future__ import annotations
 
 import logging
-import time
+import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from otm import metrics
+from otm import exact_ot, metrics
 from otm.distributions import DistributionConfigError, build_distribution
 from otm.manifolds import Manifold, build_manifold
 from otm.networks import build_networks
+from otm.resources import check_memory
 from otm.settings import ConfigError, NetworkSettings, OptimizerSettings, TrainConfig, resolve_device
 from otm.transport.checkpoint import restore_trainer
 from otm.transport.compiled import resolve_compile
@@ -52,6 +53,22 @@ class TransportExperiment:
         except DistributionConfigError as e:
             raise ConfigError(str(e)) from e
         self.compile = resolve_compile(settings.compile, settings.optimizer.iterations)
+        check_memory(self.memory_needs())
+
+    def memory_needs(self) -> list[tuple[str, object, float]]:
+        """(key, value, bytes) of the large allocations: the training samples, the evaluation samples and
+        the exact reference (the LP's dense cost matrix, or a fast solver's sorted samples)."""
+        s, m = self.s, self.manifold
+        point = 8 * max(1, math.prod(m.point_shape))  # bytes a point, float64 where the metrics cast
+        # sampling builds tangent vectors and intermediate points next to the result: about 4x the points
+        needs = [("data.n_train", s.data.n_train, 2 * 4 * s.data.n_train * point),
+                 ("eval.n", s.eval.n, 4 * s.eval.n * point * (s.eval.repeats + s.eval.trajectory_steps))]
+        if exact_ot.exact_solver(m) is None:
+            # POT's emd2 holds the float64 cost matrix and the plan (n x n each) and its network copies
+            needs.append(("eval.n_exact", s.eval.n_exact, 3 * 8 * s.eval.n_exact ** 2))
+        else:
+            needs.append(("eval.n_reference", s.eval.n_reference, 4 * 4 * s.eval.n_reference * point))
+        return needs
 
     def build(self) -> tuple[Trainer, TrainData]:
         """Seeded networks, trainer and training data."""
@@ -106,11 +123,9 @@ def train_transport(settings: TrainConfig, checkpoint: Path | None = None, resum
     s = settings
     log.info("training %s -> %s on %s, %d iterations", s.distribution.source.get("kind"),
              s.distribution.target.get("kind"), exp.manifold, s.optimizer.iterations)
-    t0 = time.perf_counter()
     score_fn = exp.held_out_score() if s.eval.every else None
     trainer.fit(data, checkpoint_path=checkpoint, checkpoint_every=s.checkpoint_every, score_fn=score_fn,
                 score_every=s.eval.every, score_from=s.eval.select_from)
-    wall = time.perf_counter() - t0
 
     phi, field = trainer.selected_networks()
     if trainer.best is not None:
@@ -119,7 +134,8 @@ def train_transport(settings: TrainConfig, checkpoint: Path | None = None, resum
     tmap = TransportMap(exp.manifold, phi.eval(), field.eval())
     g = torch.Generator().manual_seed(s.seed + 1)
     samples, numbers = evaluate_transport(exp.manifold, tmap, exp.source, exp.target, s.eval, g, exp.device)
-    numbers.update({"train_wall_time_s": wall, "iterations": trainer.iteration, "compiled": trainer.compiled,
+    numbers.update({"train_wall_time_s": trainer.train_seconds, "iterations": trainer.iteration,
+                    "compiled": trainer.compiled,
                     "selected_iteration": trainer.best["iteration"] if trainer.best else trainer.iteration,
                     "final_objective": trainer.history.objective[-1] if trainer.history.objective else None,
                     "seed": s.seed, "manifold": exp.manifold.name})

@@ -154,6 +154,12 @@ class Trainer:
         self.generator = torch.Generator(device=self.device).manual_seed(int(seed))
         self.iteration = 0
         self.history = History()
+        #: J summed over the iterations since the last record, and their count (kept in checkpoints,
+        #: so a resumed run records the same history as an uninterrupted one)
+        self._acc = torch.zeros(self.runs, device=self.device)
+        self._n_acc = 0
+        #: seconds spent in fit() over every session of this run (resumes included)
+        self.train_seconds = 0.0
         self._stop_signal: int | None = None
         #: best (phi, U) by the held-out score, when selection is enabled
         self.best: dict | None = None
@@ -226,6 +232,7 @@ class Trainer:
             "generator": self.generator.get_state(),
             "best": self.best,
             "history": {"iterations": self.history.iterations, "objective": self.history.objective},
+            "objective_sum": self._acc, "objective_count": self._n_acc, "train_seconds": self.train_seconds,
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -248,6 +255,10 @@ class Trainer:
                         self.device)
         self.history = History(list(state["history"]["iterations"]), list(state["history"]["objective"]))
         self.best = state.get("best")
+        if "objective_sum" in state:  # checkpoints written before these were kept start the sums afresh
+            self._acc = state["objective_sum"].to(self.device)
+            self._n_acc = int(state["objective_count"])
+        self.train_seconds = float(state.get("train_seconds", 0.0))
 
     # ---- training -------------------------------------------------------------------
 
@@ -332,9 +343,9 @@ class Trainer:
         if in_main:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 old[sig] = signal.signal(sig, self._handle_signal)
-        acc = torch.zeros(self.runs, device=self.device)
-        n_acc = 0
+        acc = self._acc
         t0 = time.perf_counter()
+        start_seconds = self.train_seconds
         stop = s.iterations if until is None else min(int(until), s.iterations)
         bar = tqdm(total=stop, initial=self.iteration, disable=not progress,
                    desc="train", unit="it", dynamic_ncols=True, mininterval=0.5)
@@ -343,14 +354,15 @@ class Trainer:
         try:
             while self.iteration < stop:
                 acc += self.step(data)
-                n_acc += 1
+                self._n_acc += 1
                 self.iteration += 1
+                self.train_seconds = start_seconds + time.perf_counter() - t0
                 bar.update(1)
                 last = self.iteration == stop
                 if self.iteration % s.log_every == 0 or last:
-                    value = float(acc.mean()) / n_acc  # the only host sync of the loop (mean over runs)
+                    value = float(acc.mean()) / self._n_acc  # the only host sync of the loop (mean over runs)
                     acc.zero_()
-                    n_acc = 0
+                    self._n_acc = 0
                     if not math.isfinite(value) or not self._params_finite():
                         raise NumericalFault(self.iteration)
                     self.history.iterations.append(self.iteration)
@@ -363,7 +375,7 @@ class Trainer:
                     monitor(self)
                 if checkpoint_path is not None and (
                         last or (checkpoint_every and self.iteration % checkpoint_every == 0)):
-                    if n_acc == 0 or self._params_finite():
+                    if self._n_acc == 0 or self._params_finite():
                         save_checkpoint(checkpoint_path, self.checkpoint_payload())
                         if on_checkpoint:
                             on_checkpoint()
