@@ -54,6 +54,7 @@ def test_train_writes_every_output(workdir, manifold):
         assert "map_rms_forward" in m and "map_rms_backward" in m
 
 
+@pytest.mark.slow
 def test_default_run_dir_is_timestamped(workdir):
     run_otm(["train", *TINY], workdir)
     dirs = list((workdir / "outputs").glob("*/*"))
@@ -138,6 +139,7 @@ def test_bad_value_fails_with_one_line(workdir):
     assert proc.returncode == 2 and "manifold/s2" in line and "so3" in line
 
 
+@pytest.mark.slow
 def test_new_run_never_writes_into_an_existing_run_folder(workdir):
     run_dir = workdir / "taken"
     run_otm(["train", *TINY, f"hydra.run.dir={run_dir}"], workdir)
@@ -153,6 +155,7 @@ def test_new_run_never_writes_into_an_existing_run_folder(workdir):
     assert after == before
 
 
+@pytest.mark.slow
 def test_numerical_fault_stops_keeps_checkpoint_and_records_failure(workdir):
     """lr = 300 blows the Euclidean networks up within a few iterations (seed 0: at iteration 4)."""
     run_dir = workdir / "nan"

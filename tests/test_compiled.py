@@ -147,6 +147,7 @@ def test_compile_setting():
         TrainConfig(compile="yes").check()
 
 
+@pytest.mark.slow
 def test_otm_train_compiled_equals_eager_and_auto_skips_short_runs(workdir):
     """`otm train compile=true` (float32, the shipped C++-wrapper path) against the default, which
     leaves a 20-iteration run eager: the same objective and the same maps' metrics."""

@@ -52,22 +52,23 @@ def _wait_for(path: Path, proc: subprocess.Popen, timeout: float = 120) -> None:
 # ---- folders: claims and locks ---------------------------------------------------------------------
 
 
-def _claim(root: str, out) -> None:
-    out.put(str(claim_new(root)))
+def _claim(root: str, start, out) -> None:
+    start.wait()
+    out.put(str(claim_new(root, "%Y-%m-%d/run")))  # one name for all: as runs started in the same second
 
 
 def test_runs_started_in_the_same_second_get_their_own_folders(tmp_path):
-    root = tmp_path / "outputs"
-    queue = multiprocessing.get_context("spawn").Queue()
-    procs = [multiprocessing.get_context("spawn").Process(target=_claim, args=(str(root), queue)) for _ in range(10)]
+    ctx = multiprocessing.get_context("fork")
+    root, start, queue = tmp_path / "outputs", ctx.Event(), ctx.Queue()
+    procs = [ctx.Process(target=_claim, args=(str(root), start, queue)) for _ in range(10)]
     for p in procs:
         p.start()
+    start.set()  # all ten claim at once
     for p in procs:
         p.join(60)
     folders = {queue.get(timeout=10) for _ in procs}
     assert len(folders) == 10 and all(Path(f).is_dir() for f in folders)
-    names = sorted(Path(f).name for f in folders)
-    assert all(n.split("-")[:3] == names[0].split("-")[:3] for n in names)  # one HH-MM-SS stem, suffixes -k
+    assert sorted(Path(f).name for f in folders) == sorted(["run", *(f"run-{k}" for k in range(1, 10))])
 
 
 def test_a_lock_names_its_owner_and_a_dead_owner_is_replaced(tmp_path):

@@ -19,6 +19,7 @@ def _angles(n, seed):
     return np.random.default_rng(seed).uniform(0, 2 * math.pi, n)
 
 
+@pytest.mark.slow
 def test_good_files_train(workdir):
     np.save(workdir / "p.npy", _angles(300, 0))
     np.savetxt(workdir / "q.csv", (_angles(300, 1) * 0.5)[:, None], delimiter=",")
@@ -38,6 +39,7 @@ def test_good_files_train(workdir):
     ("0.1\n0.2\nnan\n", 3, "non-finite"),
     ("0.1\n0.2,0.3\n", 2, "2 values, the first row has 1"),
 ])
+@pytest.mark.slow
 def test_bad_csv_row_is_refused_with_file_and_row(workdir, content, row, reason):
     (workdir / "bad.csv").write_text(content)
     np.save(workdir / "q.npy", _angles(50, 2))

@@ -156,6 +156,7 @@ def test_flatten_keeps_numbers_only(value, expected):
     assert flatten(value) == expected
 
 
+@pytest.mark.slow
 def test_a_job_that_raises_is_recorded_and_the_sweep_goes_on(tmp_path, monkeypatch, capsys):
     """Any error of a sweep job (here a simulated crash in seed 1) goes into its metrics.json and log."""
     import otm.commands.train as train

@@ -15,7 +15,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import math
 import signal
 import threading
 import time
