@@ -222,3 +222,17 @@ def test_kill_9_during_checkpoint_writes_always_resumes_from_a_good_checkpoint(w
     assert "resuming the interrupted run" in proc.stderr
     assert json.loads((run_dir / "metrics.json").read_text())["iterations"] == last + 5
     assert not list(run_dir.glob("*.tmp")) and not (run_dir / LOCK).exists()
+
+
+@pytest.mark.slow
+def test_ten_runs_started_together_without_a_folder_get_ten(workdir):
+    args = ["train", *TINY, "optimizer.iterations=2", "optimizer.log_every=1", "eval.repeats=1"]
+    procs = [_start(args, workdir) for _ in range(10)]
+    for p in procs:
+        _, err = p.communicate(timeout=300)
+        assert p.returncode == 0, err[-2000:]
+    folders = sorted((workdir / "outputs").glob("*/*"))
+    assert len(folders) == 10, folders
+    for f in folders:
+        m = json.loads((f / "metrics.json").read_text())
+        assert m["status"] == "finished" and (f / "checkpoint.pt").is_file()
