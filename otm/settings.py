@@ -15,7 +15,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field, fields, is_dataclass
-from typing import Any, Dict, List, Optional, Tuple
+from typing import Any, Dict, Optional, Tuple
 
 #: network activations (otm.networks.mlp implements each)
 ACTIVATIONS = ("relu", "tanh", "softplus", "silu", "celu", "gelu", "elu")

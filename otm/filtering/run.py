@@ -21,7 +21,6 @@ import time
 import zlib
 from contextlib import contextmanager
 from dataclasses import asdict, replace
-from pathlib import Path
 
 import numpy as np
 import torch
