@@ -2,11 +2,12 @@
 PYTHON ?= python3
 VENV   ?= .venv
 TORCH  ?= torch==2.13.0
+TEST_JOBS ?= 2
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
 .DEFAULT_GOAL := help
-.PHONY: help install train filter test test-fast bench accuracy filter-accuracy reproduce reproduce-quick config-reference clean
+.PHONY: help install train filter test test-fast bench accuracy filter-accuracy filter-seeds localization reproduce reproduce-quick config-reference clean
 
 help:  ## list the targets
 	@grep -E '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*## "}; {printf "  make %-16s %s\n", $$1, $$2}'
@@ -26,11 +27,11 @@ train: $(STAMP)  ## the default run: OT on the circle, paper case (1), ~2 min on
 filter: $(STAMP)  ## the default filter: heading on the circle from one range reading (ARGS="model=s1_dynamic")
 	$(BIN)/otm filter $(ARGS)
 
-test: $(STAMP)  ## the whole test suite (what CI runs)
-	$(BIN)/python -m pytest
+test: $(STAMP)  ## the whole test suite (what CI runs), on TEST_JOBS workers (default 2)
+	$(BIN)/python -m pytest -n $(TEST_JOBS)
 
 test-fast: $(STAMP)  ## the edit loop: the suite without the tests marked slow
-	$(BIN)/python -m pytest -m "not slow"
+	$(BIN)/python -m pytest -n $(TEST_JOBS) -m "not slow"
 
 bench: $(STAMP)  ## training-loop speed against a plain eager loop, end-to-end times, scaling (~9 min, compiles included)
 	$(BIN)/python benchmarks/bench.py $(ARGS)
@@ -40,6 +41,12 @@ accuracy: $(STAMP)  ## docs/accuracy.md: 4 paper transport cases x 3 seeds (~10 
 
 filter-accuracy: $(STAMP)  ## docs/filter-accuracy.md: S1 static x 5 observations, SE(2) and SO(3) x 3 seeds
 	$(BIN)/python scripts/filter_accuracy.py --docs docs/filter-accuracy.md $(ARGS)
+
+filter-seeds: $(STAMP)  ## docs/filter-seeds.md: the S1 dynamic filter, OT / SIR over seeds 0-9 (both setups)
+	$(BIN)/python scripts/filter_seeds.py --docs docs/filter-seeds.md $(ARGS)
+
+localization: $(STAMP)  ## docs/localization.md: the SE(2) localization benchmark, 100 runs, N = 100 and 1000
+	$(BIN)/python scripts/localization.py --docs docs/localization.md $(ARGS)
 
 reproduce: $(STAMP)  ## every figure of the paper's Sec. IV + RESULTS.md (outputs/reproduce/, docs/results.md)
 	$(BIN)/python scripts/reproduce.py --docs docs $(ARGS)

@@ -15,20 +15,13 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field, fields, is_dataclass
-from typing import Any, Dict, Optional, Tuple
+from typing import Any, Dict, List, Optional, Tuple
 
 #: network activations (otm.networks.mlp implements each)
 ACTIVATIONS = ("relu", "tanh", "softplus", "silu", "celu", "gelu", "elu")
 SCHEDULES = ("constant", "cosine", "exponential")
 DEVICES = ("auto", "cpu", "cuda")
 FILTER_MODES = ("static", "dynamic")
-#: sensor -> (the manifold it lives on, the model keys it reads, the keys of model.exact)
-SENSORS: dict[str, tuple[str, tuple[str, ...], tuple[str, ...]]] = {
-    "circle_range": ("s1", ("ell",), ("n_grid",)),
-    "pose_range": ("se2", ("x_low", "x_high"), ("nx", "ntheta")),
-    "rotation": ("so3", ("plot_components",), ("n",)),
-    "linear_gaussian": ("euclidean", ("m0", "P0", "H"), ("n",)),
-}
 
 
 class ConfigError(ValueError):
@@ -238,14 +231,16 @@ class FilterEvalSettings:
 
 @dataclass
 class ModelSettings:
-    """The model group (conf/model/<name>.yaml): prior, sensor and, in dynamic mode, the dynamics.
+    """The model group (conf/model/<name>.yaml): the registered model ``kind`` and its keys.
 
-    Which keys a model reads depends on its sensor (``SENSORS``); the others stay null.
+    Which keys a model reads is the model class's ``settings_keys`` (otm.filtering.MODELS); the
+    others stay null. Keys of models outside the typed ones go under ``params``.
     """
 
     name: str = setting("s1_static", "the model's name (its YAML file)")
     mode: str = setting("static", "static: one observation; dynamic: a sequence of steps")
-    sensor: str = setting("circle_range", f"one of {', '.join(SENSORS)}")
+    kind: str = setting("circle_range", "the registered model class (otm.filtering.MODELS): circle_range, "
+                                        "pose_range, rotation, linear_gaussian, se2_localization, ...")
     noise_std: float = setting(0.1, "observation noise std")
     y: Any = setting(None, "the observation (a list, one number per observed value); null: a true state "
                            "is drawn from the prior (seeded) and observed. Static mode only")
@@ -256,52 +251,52 @@ class ModelSettings:
     P0: Any = setting(None, "linear_gaussian: prior covariance (dim x dim)")
     H: Any = setting(None, "linear_gaussian: observation matrix (m x dim)")
     plot_components: Any = setting(None, "rotation: the (row, column) entries of R to plot, 0-based")
-    process_std: Optional[float] = setting(None, "dynamic: process noise std of theta_{t+1} = theta_t + u + xi")
-    u_true: Optional[float] = setting(None, "dynamic: the true velocity, rad per step")
-    exact: Dict[str, int] = setting({}, "sizes of the exact reference posterior (keys depend on the sensor)")
+    process_std: Optional[float] = setting(None, "circle_range, dynamic: process noise std of "
+                                                 "theta_t = theta_{t-1} + u + xi")
+    u_true: Optional[float] = setting(None, "circle_range, dynamic: the true velocity, rad per step")
+    params: Dict[str, Any] = setting({}, "the keys of a model class outside the typed ones above "
+                                         "(e.g. se2_localization: gps_std, odo_std, radius, ...)")
+    exact: Dict[str, int] = setting({}, "sizes of the exact reference posterior (keys depend on the model)")
 
-    def check(self, prefix: str = "model", manifold: str | None = None) -> None:
+    def check(self, prefix: str = "model", manifold: "ManifoldSettings | None" = None) -> None:
+        from otm.filtering import MODELS
+
         k = lambda name: _key(prefix, name)  # noqa: E731
-        require(self.sensor in SENSORS, k("sensor"), self.sensor, f"allowed: {', '.join(SENSORS)}")
-        home, keys, exact_keys = SENSORS[self.sensor]
-        if manifold is not None:
-            require(manifold == home, k("sensor"), self.sensor,
-                    f"lives on manifold {home}, not manifold.name={manifold} (a model picks its own manifold: "
-                    f"drop the manifold override)")
+        require(self.kind in MODELS, k("kind"), self.kind, f"allowed: {', '.join(MODELS)}")
+        cls = MODELS[self.kind]
+        home = getattr(cls, "manifold_name", None)
+        if manifold is not None and home is not None:
+            require(manifold.name == home, k("kind"), self.kind,
+                    f"lives on manifold {home}, not manifold.name={manifold.name} (a model picks its own "
+                    f"manifold: drop the manifold override)")
         require(self.mode in FILTER_MODES, k("mode"), self.mode, f"allowed: {', '.join(FILTER_MODES)}")
         check_number(k("noise_std"), self.noise_std, positive=True)
-        for name in ("ell", "x_low", "x_high", "m0", "P0", "H", "plot_components"):
-            if name not in keys:
+        for name in ("ell", "x_low", "x_high", "m0", "P0", "H", "plot_components", "process_std", "u_true"):
+            if name not in cls.settings_keys:
                 require(getattr(self, name) is None, k(name), getattr(self, name),
-                        f"not read by sensor {self.sensor} (leave it null)")
-        if self.sensor == "circle_range":
-            check_number(k("ell"), self.ell, low=0.0, high=1.0, high_open=True,
-                         allowed="must lie in [0, 1) (the robot is inside the unit room)")
-        if self.sensor == "pose_range":
-            check_number(k("x_low"), self.x_low)
-            check_number(k("x_high"), self.x_high)
-            require(-1.0 <= self.x_low < self.x_high <= 1.0, k("x_high"), self.x_high,
-                    f"need -1 <= x_low={self.x_low} < x_high <= 1 (inside the room)")
+                        f"not read by model kind {self.kind} (leave it null)")
+        require(isinstance(self.params, dict), k("params"), self.params, "must be a mapping of keys to values")
         pc = self.plot_components
         if pc is not None:
             ok = isinstance(pc, (list, tuple)) and len(pc) >= 1 and all(
                 isinstance(ij, (list, tuple)) and len(ij) == 2 and all(_is_int(v) and 0 <= v < 3 for v in ij)
                 for ij in pc)
             require(ok, k("plot_components"), pc, "a list of [row, column] pairs in 0..2")
-        require(isinstance(self.exact, dict), k("exact"), self.exact, f"must hold {', '.join(exact_keys)}")
+        exact_keys = cls.exact_keys
+        require(isinstance(self.exact, dict), k("exact"), self.exact, f"must hold {', '.join(exact_keys) or 'nothing'}")
         if self.mode == "static":
             for name in exact_keys:
                 require(name in self.exact, k(f"exact.{name}"), None, "missing (the exact reference's size)")
             for name, v in self.exact.items():
-                require(name in exact_keys, k(f"exact.{name}"), v, f"unknown key, allowed: {', '.join(exact_keys)}")
+                require(name in exact_keys, k(f"exact.{name}"), v,
+                        f"unknown key, allowed: {', '.join(exact_keys) or 'none (this model has no exact reference)'}")
                 check_int(k(f"exact.{name}"), v, 2)
         else:
-            require(self.sensor == "circle_range", k("sensor"), self.sensor,
-                    "dynamic mode is implemented for circle_range")
+            require(cls.dynamic, k("kind"), self.kind, "has no dynamics: use mode static "
+                    f"(dynamic models: {', '.join(n for n, c in MODELS.items() if c.dynamic)})")
             require(self.y is None, k("y"), self.y,
                     "must be null in dynamic mode (every simulation draws its own truth and observations)")
-            check_number(k("process_std"), self.process_std, positive=True)
-            check_number(k("u_true"), self.u_true)
+        cls.check_settings(self, k, None if manifold is None else manifold.dim)
 
 
 @dataclass
@@ -313,14 +308,23 @@ class SequentialSettings:
                                    "the OT map trains at every step)")
     steps: int = setting(20, "dynamic: time steps per simulation")
     simulations: int = setting(10, "dynamic: independent simulations averaged for the MSE (the paper's 10)")
-    u_assumed: Dict[str, float] = setting({}, "dynamic: setup name -> the velocity the filters assume (one "
-                                              "run of every filter per setup, same truths)")
+    filters: List[str] = setting(["ot", "enkf", "sir"], "dynamic: the filters to run, all on the same runs "
+                                                        "(otm.filtering.FILTERS: ot, sir, enkf, iekf)")
+    u_assumed: Dict[str, float] = setting({}, "dynamic: setup name -> the constant input the filters are told "
+                                              "instead of the model's (one run of every filter per setup, same "
+                                              "truths); empty: one setup with the model's own inputs")
     iterations_first: int = setting(1000, "dynamic: training iterations at the first step (fresh networks); "
                                           "later steps train optimizer.iterations")
     lr_warm: float = setting(2e-4, "dynamic: Adam's learning rate at the warm-started steps")
     warm_start: bool = setting(True, "dynamic: later steps start from the previous step's networks")
     obs_per_particle: int = setting(30, "dynamic: simulated observations per particle in each step's "
                                         "training pairs")
+    recentre: bool = setting(False, "dynamic: standardise the networks' inputs (embedded particles and "
+                                    "simulated observations) on each update's particles, so a warm start "
+                                    "carries over wherever the particles have moved")
+    gaussian_part: bool = setting(False, "dynamic: the OT filter's U is the Gaussian OT map of each update's "
+                                         "particles and simulated observations (fitted in closed form) plus "
+                                         "the network, which learns what the Gaussian map misses")
 
     def check(self, prefix: str = "filter", dynamic: bool = False) -> None:
         k = lambda name: _key(prefix, name)  # noqa: E731
@@ -329,9 +333,15 @@ class SequentialSettings:
             return
         check_int(k("steps"), self.steps, 1)
         check_int(k("simulations"), self.simulations, 1)
+        from otm.filtering import FILTERS
+
+        fl = self.filters
+        require(isinstance(fl, (list, tuple)) and len(fl) > 0 and all(f in FILTERS for f in fl)
+                and len(set(fl)) == len(fl), k("filters"), fl,
+                f"a list of distinct filter names, allowed: {', '.join(FILTERS)}")
         ua = self.u_assumed
-        require(isinstance(ua, dict) and len(ua) > 0 and all(_is_number(v) for v in ua.values()), k("u_assumed"),
-                ua, "must map setup names to the velocity the filters assume, e.g. {known: 0.1, unknown: 0.0}")
+        require(isinstance(ua, dict) and all(_is_number(v) for v in ua.values()), k("u_assumed"),
+                ua, "must map setup names to the input the filters assume, e.g. {known: 0.1, unknown: 0.0}")
         for name in ua:
             require(isinstance(name, str) and name.isidentifier(), k("u_assumed"), ua,
                     f"setup name {name!r} must be an identifier (letters, digits, _)")
@@ -339,6 +349,8 @@ class SequentialSettings:
         check_number(k("lr_warm"), self.lr_warm, positive=True)
         require(isinstance(self.warm_start, bool), k("warm_start"), self.warm_start, "must be true or false")
         check_int(k("obs_per_particle"), self.obs_per_particle, 1)
+        require(isinstance(self.recentre, bool), k("recentre"), self.recentre, "must be true or false")
+        require(isinstance(self.gaussian_part, bool), k("gaussian_part"), self.gaussian_part, "must be true or false")
 
 
 # ---- the two commands --------------------------------------------------------------------
@@ -438,7 +450,7 @@ class FilterConfig(_ProblemSettings):
         self.check_run()
         for name in ("manifold", "network", "optimizer", "eval"):
             getattr(self, name).check(name)
-        self.model.check("model", manifold=self.manifold.name)
+        self.model.check("model", manifold=self.manifold)
         self.filter.check("filter", dynamic=self.dynamic)
         if self.dynamic:
             _check_batches(self.optimizer, self.filter.particles, "filter.particles")

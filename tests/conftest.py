@@ -9,6 +9,11 @@ from pathlib import Path
 
 import pytest
 
+# under pytest-xdist (`make test` runs two workers on two cores) each worker and the CLI runs it
+# starts keep to one thread: torch's spinning threads would otherwise fight over the cores
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
 #: tiny sizes so a CLI run takes seconds
 TINY = ["optimizer.iterations=20", "optimizer.log_every=5", "data.n_train=256", "optimizer.phi_batch_size=128",
         "eval.n=200", "eval.n_exact=200", "eval.n_reference=5000", "eval.repeats=2", "eval.trajectory_steps=5"]

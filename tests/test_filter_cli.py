@@ -72,7 +72,7 @@ def test_static_filter_writes_every_output(workdir, model):
         assert a == pytest.approx(b, abs=0.05) and a + b > 0.5
     if model == "so3_static":
         assert m["exact_ess"] > 100
-        np.testing.assert_allclose(np.array(m["consistent_rotations"])[:, 1, 1], 2 ** -0.5, atol=1e-6)
+        np.testing.assert_allclose(np.array(m["consistent_states"])[:, 1, 1], 2 ** -0.5, atol=1e-6)
     if model == "linear_gaussian":
         assert m["exact_mean"][0] == pytest.approx(0.8, abs=1e-9) and m["exact_cov"][0][0] == pytest.approx(0.2)
 

@@ -6,8 +6,7 @@ import pytest
 import torch
 
 from otm.filtering.conditional import ConditionalMap, joint_training_data
-from otm.filtering.models import (CircleDynamics, CircleRangeSensor, LinearGaussian, PoseRangeSensor,
-                                  RotationSensor)
+from otm.filtering.models import CircleRangeSensor, LinearGaussian, PoseRangeSensor, RotationSensor
 from otm.networks import Potential, VectorField
 from otm.settings import OptimizerSettings
 from otm.transport.trainer import Trainer
@@ -110,17 +109,23 @@ def test_linear_gaussian_prior_and_kalman():
 
 
 def test_circle_dynamics():
+    """theta_t = theta_{t-1} + u + xi wrapped, xi ~ N(0, 0.1^2); u broadcasts over a run's particles."""
     g = torch.Generator().manual_seed(0)
-    dyn = CircleDynamics(u=0.3)
-    x = torch.full((20000,), 6.2)
-    x1 = dyn.propagate(x, g)
+    model = CircleRangeSensor(process_std=0.1, u_true=0.3)
+    x = torch.full((2, 10000), 6.2)
+    x1 = model.propagate(x, torch.tensor([[0.3], [0.3]]), g)
     d = torch.remainder(x1 - x - 0.3 + math.pi, 2 * math.pi) - math.pi
     assert x1.min() >= 0 and x1.max() < 2 * math.pi
     assert abs(float(d.mean())) < 0.005 and abs(float(d.std()) - 0.1) < 0.003
-    assert torch.allclose(dyn.propagate(x, torch.Generator().manual_seed(1), u=0.0),
-                          CircleDynamics(0.0).propagate(x, torch.Generator().manual_seed(1)))
-    theta, y = dyn.simulate(0.0, 5, CircleRangeSensor(), g)
-    assert theta.shape == (5,) and y.shape == (5, 1)
+    # a different input per run
+    x2 = model.propagate(x, torch.tensor([[0.0], [1.0]]), torch.Generator().manual_seed(1))
+    shift = (torch.remainder(x2 - x + math.pi, 2 * math.pi) - math.pi).mean(-1)
+    assert abs(float(shift[0])) < 0.005 and abs(float(shift[1]) - 1.0) < 0.005
+    sim = model.simulate(3, 5, g)
+    assert sim.truth.shape == (3, 6) and sim.observations.shape == (3, 5, 1) and sim.inputs.shape == (3, 5, 1)
+    assert sim.obs_ticks.tolist() == [1, 2, 3, 4, 5] and bool((sim.inputs == 0.3).all())
+    step = torch.remainder(sim.truth[:, 1:] - sim.truth[:, :-1] - 0.3 + math.pi, 2 * math.pi) - math.pi
+    assert float(step.abs().max()) < 0.6   # 6 sigma of the process noise
 
 
 @pytest.mark.parametrize("model, point_shape", [

@@ -75,4 +75,8 @@ def test_pip_install_of_the_clone_and_of_a_wheel_run_from_elsewhere(tmp_path):
     _run([py, "-m", "pip", "install", "-q", str(wheel)], tmp_path)
     elsewhere = tmp_path / "elsewhere_wheel"
     elsewhere.mkdir()
-    _check_installed(env_dir, elsewhere)
+    # the wheel holds the same files: its configs must travel (the full round was run on the clone's install)
+    otm = env_dir / "bin" / "otm"
+    assert "config groups" in _run([str(otm), "--help"], elsewhere).stdout
+    _run([str(otm), "filter", *TINY_FILTER, "hydra.run.dir=f"], elsewhere)
+    assert '"status": "finished"' in (elsewhere / "f" / "metrics.json").read_text()

@@ -74,9 +74,12 @@ def test_a_bad_train_value_names_key_value_and_what_is_allowed(change, line):
 
 @pytest.mark.parametrize("change, line", [
     ({"model": {"ell": 1.5}}, "model.ell=1.5: must lie in [0, 1)"),
-    ({"model": {"x_low": 0.0}}, "model.x_low=0.0: not read by sensor circle_range"),
-    ({"model": {"mode": "dynamic", "process_std": 0.1, "u_true": 0.1}, "filter": {"u_assumed": {}}},
-     "filter.u_assumed={}: must map setup names"),
+    ({"model": {"x_low": 0.0}}, "model.x_low=0.0: not read by model kind circle_range"),
+    ({"model": {"kind": "nope"}}, "model.kind='nope': allowed: "),
+    ({"model": {"mode": "dynamic", "process_std": 0.1, "u_true": 0.1}, "filter": {"u_assumed": {"a": "x"}}},
+     "filter.u_assumed.a: Value 'x' of type 'str' could not be converted to Float"),
+    ({"model": {"mode": "dynamic", "process_std": 0.1, "u_true": 0.1}, "filter": {"filters": ["ot", "ukf"]}},
+     "filter.filters=['ot', 'ukf']: a list of distinct filter names, allowed: ot, sir, enkf, iekf"),
     ({"model": {"exact": {"n_grid": 100, "nx": 3}}}, "model.exact.nx=3: unknown key, allowed: n_grid"),
     ({"filter": {"particles": 1}}, "filter.particles=1: must be >= 2"),
 ])
@@ -96,12 +99,12 @@ def test_the_filter_starts_from_its_own_phi_batch_and_the_api_from_the_same_data
     assert default_settings()[0] == TrainConfig().optimizer and default_settings(True)[0] == FilterConfig().optimizer
 
 
-def test_model_keys_are_all_documented_sensor_keys():
-    names = {f.name for f in fields(ModelSettings)}
-    from otm.settings import SENSORS
+def test_every_registered_model_reads_only_typed_keys():
+    from otm.filtering import MODELS
 
-    for _, keys, _ in SENSORS.values():
-        assert set(keys) <= names
+    names = {f.name for f in fields(ModelSettings)}
+    for cls in MODELS.values():
+        assert set(cls.settings_keys) <= names
 
 
 def test_split_overrides_drops_hydra_flags_and_their_values():

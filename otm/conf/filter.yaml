@@ -32,6 +32,7 @@ hydra:
         otm filter model=so3_static model.y='[1,0,0,0.7071]'
         otm filter model=s1_dynamic                 # sequential filter: OT vs EnKF vs SIR
         otm filter model=s1_dynamic filter.simulations=2 filter.steps=10
+        otm filter model=se2_localization filter.particles=100   # UKF-M's SE(2) benchmark, IEKF included
         otm filter --cfg job                        # print the composed config
         otm filter resume=outputs/2026-12-14/10-00-00
       Outputs go to outputs/YYYY-MM-DD/HH-MM-SS/ (hydra.run.dir=... to change).

@@ -10,42 +10,58 @@ from __future__ import annotations
 
 import torch
 
+from otm.filtering.sequential import ParticleFilter
 
 
 def enkf_update(x_tangent: torch.Tensor, hx: torch.Tensor, y: torch.Tensor, noise_std: float,
                 generator: torch.Generator | None = None) -> torch.Tensor:
     """x_i + K (y + W_i - h(x_i)) with K = C_xh (C_hh + R)^-1 from ensemble covariances.
 
-    x_tangent (n, d), hx (n, m), y (m,); W_i ~ N(0, noise_std^2 I_m) perturb the
-    observation per member, so the analysis ensemble has the Kalman covariance in
-    the linear-Gaussian case. Returns (n, d).
+    x_tangent (*lead, n, d), hx (*lead, n, m), y (m,) or (*lead, m): each leading index (a run) its own
+    ensemble and gain. W_i ~ N(0, noise_std^2 I_m) perturb the observation per member, so the
+    analysis ensemble has the Kalman covariance in the linear-Gaussian case.
     """
-    n, m = hx.shape
+    n, m = hx.shape[-2:]
     xt = x_tangent.double()
     hxd = hx.double()
-    y = torch.as_tensor(y, dtype=torch.float64).reshape(1, m)
-    dx = xt - xt.mean(0)
-    dh = hxd - hxd.mean(0)
-    c_xh = dx.T @ dh / (n - 1)
-    c_hh = dh.T @ dh / (n - 1)
-    s = c_hh + noise_std ** 2 * torch.eye(m, dtype=torch.float64)
-    gain = torch.linalg.solve(s, c_xh.T).T  # (d, m)
-    w = noise_std * torch.randn(n, m, generator=generator, dtype=torch.float64)
-    return (xt + (y + w - hxd) @ gain.T).to(x_tangent.dtype)
+    y = torch.as_tensor(y, dtype=torch.float64, device=hxd.device)
+    y = y.reshape(*y.shape[:-1], 1, m) if y.dim() else y.reshape(1, 1)
+    dx = xt - xt.mean(-2, keepdim=True)
+    dh = hxd - hxd.mean(-2, keepdim=True)
+    c_xh = dx.transpose(-1, -2) @ dh / (n - 1)                # (*lead, d, m)
+    c_hh = dh.transpose(-1, -2) @ dh / (n - 1)                # (*lead, m, m)
+    s = c_hh + noise_std ** 2 * torch.eye(m, dtype=torch.float64, device=hxd.device)
+    gain = torch.linalg.solve(s, c_xh.transpose(-1, -2)).transpose(-1, -2)   # (*lead, d, m)
+    w = noise_std * torch.randn(hx.shape, generator=generator, dtype=torch.float64).to(hxd.device)
+    return (xt + (y + w - hxd) @ gain.transpose(-1, -2)).to(x_tangent.dtype)
 
 
 def enkf_update_manifold(model, x: torch.Tensor, y: torch.Tensor,
                          generator: torch.Generator | None = None,
                          base: torch.Tensor | None = None) -> torch.Tensor:
-    """EnKF analysis of particles x on ``model.manifold`` in the tangent space at ``base``.
+    """EnKF analysis of particles x (*lead, n, *point) on ``model.manifold`` in the tangent space at ``base``.
 
-    v_i = log_base(x_i), v_i <- enkf_update(v_i, h(x_i), y), x_i <- exp_base(v_i).
-    ``base`` defaults to the ensemble's mean point (``manifold.mean``: the circular mean on S1).
+    v_i = log_base(x_i), v_i <- enkf_update(v_i, h(x_i), y), x_i <- exp_base(v_i). ``base`` defaults
+    to each ensemble's mean point (``manifold.mean``: the circular mean on S1).
     """
     m = model.manifold
     if base is None:
         base = m.mean(x)
-    b = base.expand_as(x)
-    v = m.log(b, x)
-    v = enkf_update(v, model.h(x), y, model.noise_std, generator)
+    axis = x.dim() - len(m.point_shape) - 1
+    b = base.unsqueeze(axis).expand_as(x) if base.dim() < x.dim() else base.expand_as(x)
+    v = enkf_update(m.log(b, x), model.h(x), y, model.noise_std, generator)
     return m.wrap(m.exp(b, v))
+
+
+class EnKFFilter(ParticleFilter):
+    """The stochastic EnKF on the manifold: tangent-space update at each run's ensemble mean point."""
+
+    name = "enkf"
+
+    def supports(self, model):
+        if model.noise_std is None:
+            return "the EnKF needs additive Gaussian observation noise (model.noise_std and h)"
+        return None
+
+    def update(self, y):
+        self.x = enkf_update_manifold(self.model, self.x, y, self.generator)

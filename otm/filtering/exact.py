@@ -177,3 +177,14 @@ def sample_posterior_so3(model, y, n: int, generator: torch.Generator | None = N
         return rot, torch.full((k,), 1.0 / k, dtype=torch.float64), float(k)
     log.info("SO(3) exact posterior: ESS %.0f of %d weighted proposals", ess, n)
     return rot, w, ess
+
+
+def consistent_rotations(y: torch.Tensor) -> torch.Tensor:
+    """The two rotations with first column y[:3] / |y[:3]| and R22 as close to y[3] as possible: (2, 3, 3)."""
+    y = torch.as_tensor(y, dtype=torch.float64).reshape(4)
+    c1 = y[:3] / y[:3].norm().clamp_min(1e-12)
+    e2, e3 = _orthonormal_frame(c1[None])
+    amp = torch.sqrt(e2[:, 1] ** 2 + e3[:, 1] ** 2)
+    psi0 = torch.atan2(e3[:, 1], e2[:, 1])
+    delta = torch.acos((y[3] / amp.clamp_min(1e-12)).clamp(-1.0, 1.0))
+    return _rotations_from_column(c1.expand(2, 3), torch.cat([psi0 + delta, psi0 - delta]))

@@ -1,13 +1,13 @@
-"""`otm filter`: the paper's filtering examples (Sec. IV) from a config, with outputs and checkpoints.
+"""`otm filter`: any registered state-space model from a config, with outputs and checkpoints.
 
-Static mode (models s1_static, se2_static, so3_static, linear_gaussian): one observation y
-(``model.y`` or simulated from a true state drawn from the prior), the conditional map
-T(x, y) = exp_x(-U(x, y)) trained on joint samples (eq. max-min-OT-FPF) and applied at y to
-prior particles, SIR on the same particles, and an exact reference posterior.
+Static mode: one observation y (``model.y`` or simulated from a true state drawn from the prior),
+the conditional map T(x, y) = exp_x(-U(x, y)) trained on joint samples (eq. max-min-OT-FPF) and
+applied at y to prior particles, SIR on the same particles, and the model's exact reference
+posterior.
 
-Dynamic mode (model s1_dynamic): the sequential OT filter of Al-Jarrah et al. (2023) next to
-EnKF and SIR on the same simulated truths and observations, with the MSE of f(theta) = d(theta, 0)
-against time averaged over ``filter.simulations`` runs, for each setup of ``filter.u_assumed``.
+Dynamic mode: the filters of ``filter.filters`` (the sequential OT filter of Al-Jarrah et al.
+(2023), SIR, EnKF, the invariant EKF) on the same simulated runs, scored by the model's errors
+at every tick, for each setup of ``filter.u_assumed``. Nothing here depends on which model runs.
 """
 
 from __future__ import annotations
@@ -27,14 +27,12 @@ import torch
 from tqdm.auto import tqdm
 
 from otm.filtering.conditional import ConditionalMap, joint_training_data
-from otm.filtering.enkf import enkf_update_manifold
-from otm.filtering.exact import (_orthonormal_frame, _rotations_from_column, grid_posterior_s1,
-                                 grid_posterior_se2, sample_posterior_so3)
-from otm.filtering.models import (CircleDynamics, CircleRangeSensor, LinearGaussian, PoseRangeSensor,
-                                  RotationSensor)
+from otm.filtering.filters import FILTERS
+from otm.filtering.model import Simulation, build_model
+from otm.filtering.ot_filter import quiet as _quiet
+from otm.filtering.sequential import run_filters
 from otm.filtering.sir import sir_update
 from otm.manifolds import build_manifold
-from otm.manifolds.circle import TWO_PI, angle_diff, wrap_angle
 from otm.metrics import energy_distance, noise_floor
 from otm.networks import build_networks
 from otm.resources import check_memory
@@ -62,35 +60,6 @@ def _number(value) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
-def _matrix(value, key: str, shape: tuple[int | None, int | None]) -> torch.Tensor:
-    ok = isinstance(value, (list, tuple)) and len(value) > 0 and all(
-        isinstance(r, (list, tuple)) and len(r) == len(value[0]) and all(_number(v) for v in r) for r in value)
-    require(ok, key, value, "must be a matrix: a list of equally long lists of numbers")
-    t = torch.tensor(value, dtype=torch.float64)
-    for i, s in enumerate(shape):
-        require(s is None or t.shape[i] == s, key, value, f"must have shape ({shape[0]}, {shape[1]})")
-    return t
-
-
-def build_sensor(cfg: FilterConfig, dim: int):
-    """The observation model of ``cfg.model`` (its keys checked against the manifold's dimension)."""
-    mc = cfg.model
-    if mc.sensor == "circle_range":
-        return CircleRangeSensor(ell=float(mc.ell), noise_std=float(mc.noise_std))
-    if mc.sensor == "pose_range":
-        return PoseRangeSensor(noise_std=float(mc.noise_std), x_low=float(mc.x_low), x_high=float(mc.x_high))
-    if mc.sensor == "rotation":
-        return RotationSensor(noise_std=float(mc.noise_std))
-    m0 = mc.m0
-    require(isinstance(m0, (list, tuple)) and len(m0) == dim and all(_number(v) for v in m0), "model.m0", m0,
-            f"must be a list of {dim} numbers (manifold.dim={dim})")
-    p0 = _matrix(mc.P0, "model.P0", (dim, dim))
-    require(bool(torch.allclose(p0, p0.T)) and bool((torch.linalg.eigvalsh(p0) > 0).all()), "model.P0",
-            mc.P0, "must be symmetric positive definite")
-    h = _matrix(mc.H, "model.H", (None, dim))
-    return LinearGaussian(m0=list(m0), P0=p0.tolist(), H=h.tolist(), noise_std=float(mc.noise_std))
-
-
 def _observation_setting(y, m: int) -> torch.Tensor | None:
     """model.y as a tensor (m,), checked against the sensor's observation dimension."""
     if y is None:
@@ -112,10 +81,10 @@ EVIDENCE_MARGIN = 20.0
 EVIDENCE_READINGS = 200
 
 
-def _log_evidence(model, y: torch.Tensor, x: torch.Tensor) -> float:
-    """Monte-Carlo log p(y) = log mean_i p(y | x_i) over the particles x (float64)."""
+def _log_evidence(model, y: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """Monte-Carlo log p(y) = log mean_i p(y | x_i) over the particles x (float64), for y (m,) or (R, m)."""
     ll = model.log_likelihood(y.double(), x).double()
-    return float(torch.logsumexp(ll, 0) - math.log(ll.numel()))
+    return torch.logsumexp(ll, -1) - math.log(ll.shape[-1])
 
 
 def check_observation(model, y: torch.Tensor, prior_particles: torch.Tensor,
@@ -133,8 +102,8 @@ def check_observation(model, y: torch.Tensor, prior_particles: torch.Tensor,
     g = torch.Generator().manual_seed(0) if generator is None else generator
     x = prior_particles.detach().cpu().double()
     sims = model.observe(model.sample_prior(readings, g).double(), g)      # (readings, m)
-    sim_ev = torch.tensor([_log_evidence(model, yj, x) for yj in sims], dtype=torch.float64)
-    ev = _log_evidence(model, torch.as_tensor(y).detach().cpu(), x)
+    sim_ev = _log_evidence(model, sims, x)                                  # (readings,)
+    ev = float(_log_evidence(model, torch.as_tensor(y).detach().cpu(), x))
     lo, hi = float(sim_ev.min()), float(sim_ev.max())
     out = {"observation_log_evidence": ev,
            "observation_evidence_quantile": float((sim_ev < ev).double().mean()),
@@ -160,7 +129,7 @@ class FilterExperiment:
         self.seed = settings.seed
         self.device = torch.device(resolve_device(settings.device))
         self.manifold = build_manifold(settings.manifold.name, **settings.manifold.params())
-        self.model = build_sensor(settings, getattr(self.manifold, "dim", 1))
+        self.model = build_model(settings.model)
         self.y = _observation_setting(settings.model.y, self.model.obs_dim)
         self.opt = settings.optimizer
         f = settings.filter
@@ -175,9 +144,13 @@ class FilterExperiment:
         cfg, f = self.cfg, self.cfg.filter
         pair = 8 * (max(1, math.prod(self.manifold.point_shape)) + self.model.obs_dim)  # float64 bytes
         if cfg.dynamic:
-            # every simulation's particles with obs_per_particle observations each, and the trajectories
+            # every simulation's particles with obs_per_particle observations each (the OT filter's
+            # training pairs), every filter's particles, its estimate at every tick, the first
+            # simulation's particles at every tick (at most) for the figures
+            k = len(f.filters)
             train = f.simulations * f.particles * f.obs_per_particle * pair * 4
-            return [("filter.particles", f.particles, train + 3 * f.simulations * (f.steps + 1) * f.particles * pair)]
+            held = k * f.simulations * f.particles * pair * 3 + k * f.simulations * (f.steps + 1) * pair * 2
+            return [("filter.particles", f.particles, train + held + k * (f.steps + 1) * f.particles * pair)]
         # the exact reference: as many points as the product of its sizes (a grid, or weighted proposals)
         exact_points = math.prod(cfg.model.exact.values()) if cfg.model.exact else 0
         return [("data.n_train", cfg.data.n_train, 4 * cfg.data.n_train * pair),
@@ -205,42 +178,6 @@ class FilterExperiment:
 
 def _native(x: torch.Tensor) -> np.ndarray:
     return x.detach().cpu().numpy()
-
-
-def _weighted_resampler(points: torch.Tensor, weights: torch.Tensor, jitter=None):
-    """sample(k, generator) -> k draws of sum_i w_i delta_{p_i}, optionally spread over each grid cell."""
-    w = weights.double()
-
-    def sample(k: int, g: torch.Generator | None = None) -> torch.Tensor:
-        idx = torch.multinomial(w, k, replacement=True, generator=g)
-        z = points[idx]
-        return jitter(z, g) if jitter is not None else z
-
-    return sample
-
-
-def _s1_jitter(n_grid: int):
-    def jitter(z, g):
-        return wrap_angle(z + (torch.rand(z.shape, generator=g, dtype=z.dtype) - 0.5) * TWO_PI / n_grid)
-    return jitter
-
-
-def _se2_jitter(dx: float, ntheta: int):
-    def jitter(z, g):
-        u = torch.rand(z.shape[0], 2, generator=g, dtype=z.dtype) - 0.5
-        return torch.stack([z[:, 0] + u[:, 0] * dx, z[:, 1], wrap_angle(z[:, 2] + u[:, 1] * TWO_PI / ntheta)], -1)
-    return jitter
-
-
-def consistent_rotations(y: torch.Tensor) -> torch.Tensor:
-    """The two rotations with first column y[:3] / |y[:3]| and R22 as close to y[3] as possible: (2, 3, 3)."""
-    y = torch.as_tensor(y, dtype=torch.float64).reshape(4)
-    c1 = y[:3] / y[:3].norm().clamp_min(1e-12)
-    e2, e3 = _orthonormal_frame(c1[None])
-    amp = torch.sqrt(e2[:, 1] ** 2 + e3[:, 1] ** 2)
-    psi0 = torch.atan2(e3[:, 1], e2[:, 1])
-    delta = torch.acos((y[3] / amp.clamp_min(1e-12)).clamp(-1.0, 1.0))
-    return _rotations_from_column(c1.expand(2, 3), torch.cat([psi0 + delta, psi0 - delta]))
 
 
 def _mode_masses(manifold, x: torch.Tensor, modes: torch.Tensor, radius: float,
@@ -289,28 +226,16 @@ def _observation(exp: FilterExperiment):
 
 
 def _exact_reference(exp: FilterExperiment, y: torch.Tensor):
-    """(points, weights, resampler, extra metrics) of the exact posterior."""
-    model, ex, sensor = exp.model, exp.cfg.model.exact, exp.cfg.model.sensor
-    n = exp.cfg.filter.particles
-    if sensor == "circle_range":
-        pts, w = grid_posterior_s1(model, y, ex["n_grid"])
-        return pts, w, _weighted_resampler(pts, w, _s1_jitter(ex["n_grid"])), {}
-    if sensor == "pose_range":
-        pts, w = grid_posterior_se2(model, y, ex["nx"], ex["ntheta"], model.x_low, model.x_high)
-        dx = (model.x_high - model.x_low) / ex["nx"]
-        return pts, w, _weighted_resampler(pts, w, _se2_jitter(dx, ex["ntheta"])), {}
-    if sensor == "rotation":
-        pts, w, ess = sample_posterior_so3(model, y, ex["n"], _generator(exp.seed, "exact"))
-        if ess < 20 * n:
-            log.warning("SO(3) exact reference: ESS %.0f is small next to filter.particles=%d; raise model.exact.n",
-                        ess, n)
-        return pts, w, _weighted_resampler(pts, w), {"exact_ess": ess, "exact_proposals": ex["n"]}
-    mean, cov = model.kalman_posterior(y)
-    g = _generator(exp.seed, "exact")
-    chol = torch.linalg.cholesky(cov)
-    pts = mean + torch.randn(ex["n"], mean.numel(), generator=g, dtype=torch.float64) @ chol.T
-    w = torch.full((ex["n"],), 1.0 / ex["n"], dtype=torch.float64)
-    return pts, w, _weighted_resampler(pts, w), {"exact_mean": mean.tolist(), "exact_cov": cov.tolist()}
+    """(points, weights, resampler, extra metrics) of the model's exact posterior."""
+    ref = exp.model.reference_posterior(y, exp.cfg.model.exact, _generator(exp.seed, "exact"))
+    if ref is None:
+        raise ConfigError(f"model.kind={exp.cfg.model.kind}: has no exact reference posterior, which the static "
+                          f"runner scores against")
+    pts, w, sampler, extra = ref
+    ess, n = extra.get("exact_ess"), exp.cfg.filter.particles
+    if ess is not None and ess < 20 * n:
+        log.warning("exact reference: ESS %.0f is small next to filter.particles=%d; raise model.exact.*", ess, n)
+    return pts, w, sampler, extra
 
 
 def _stability(monitored: list[dict]) -> dict:
@@ -401,22 +326,15 @@ def run_static(exp: FilterExperiment, run: RunDir, resume: bool = False) -> dict
     numbers.update(extra)
     numbers.update(evidence)
 
-    modes = None
-    if s.sensor == "circle_range" and float(y[0]) > 0 and model.ell > 0:
-        modes = model.consistent_angles(float(y[0])).double()
-        numbers["consistent_angles"] = modes.tolist()
-    elif s.sensor == "rotation":
-        modes = consistent_rotations(y)
-        numbers["consistent_rotations"] = modes.tolist()
+    modes = model.consistent_states(y)
     if modes is not None:
+        numbers["consistent_states"] = modes.tolist()
         r = cfg.eval.mode_radius
         numbers["mode_radius"] = r
         numbers["mode_mass"] = {"ot": _mode_masses(m, ot, modes, r), "sir": _mode_masses(m, sir, modes, r),
                                 "exact": _mode_masses(m, exact, modes, r, exact_w)}
-    if s.sensor == "linear_gaussian":
-        for key, pts in (("ot", ot), ("sir", sir)):
-            numbers[f"{key}_mean"] = pts.double().mean(0).tolist()
-            numbers[f"{key}_cov"] = torch.atleast_2d(torch.cov(pts.double().T)).tolist()
+    for key, pts in (("ot", ot), ("sir", sir)):
+        numbers.update({f"{key}_{name}": v for name, v in model.summary(pts).items()})
     numbers.update({"train_wall_time_s": trainer.train_seconds, "iterations": trainer.iteration,
                     "compiled": trainer.compiled,
                     "final_objective": trainer.history.objective[-1] if trainer.history.objective else None,
@@ -433,18 +351,7 @@ def run_static(exp: FilterExperiment, run: RunDir, resume: bool = False) -> dict
 
     from otm.plots import filtering as fplots
 
-    if s.sensor == "circle_range":
-        fplots.plot_s1_static(out_dir, model.ell, arrays, modes, s.exact["n_grid"], title=cfg.title or "S1")
-    elif s.sensor == "pose_range":
-        h_true = None if x_true is None else float(model.h(x_true[None])[0, 0])
-        fplots.plot_se2_static(out_dir, arrays, _native(model.h(prior)[:, 0]), _native(model.h(ot)[:, 0]), h_true,
-                               title=cfg.title or "SE(2)")
-    elif s.sensor == "rotation":
-        fplots.plot_so3_static(out_dir, arrays, _native(modes), [tuple(ij) for ij in s.plot_components or [(1, 1), (1, 2), (2, 1)]],
-                               title=cfg.title or "SO(3)")
-    elif s.sensor == "linear_gaussian" and m.dim == 1:
-        fplots.plot_linear_gaussian(out_dir, arrays, extra["exact_mean"][0], extra["exact_cov"][0][0],
-                                    title=cfg.title or "R^1")
+    fplots.static_figures(model, out_dir, arrays, None if modes is None else _native(modes), s, extra, cfg.title)
     log.info("energy distance / floor to the exact posterior: OT %.2f, SIR %.2f (prior %.2f)%s",
              numbers["ed_ot_ratio"], numbers["ed_sir_ratio"], numbers["ed_prior_ratio"],
              "" if modes is None else f"; mode masses OT {numbers['mode_mass']['ot']}, "
@@ -454,209 +361,197 @@ def run_static(exp: FilterExperiment, run: RunDir, resume: bool = False) -> dict
 
 # ---- dynamic mode -----------------------------------------------------------------------
 
-FILTERS = ("ot", "enkf", "sir")
+def build_filters(exp: FilterExperiment, names, seed: int) -> dict:
+    """The filters ``names`` of this run's settings (otm.filtering.FILTERS), each refusing a model it cannot run."""
+    out = {}
+    for name in names:
+        filt = FILTERS[name](exp.cfg, seed=seed, device=exp.device, compile=exp.compile)
+        why = filt.supports(exp.model)
+        if why:
+            raise ConfigError(f"filter.filters: {name} cannot run on model.kind={exp.cfg.model.kind}: {why}")
+        out[name] = filt
+    return out
 
 
-def _f_origin(theta: torch.Tensor) -> torch.Tensor:
-    """f(theta) = d_S1(theta, 0)."""
-    return angle_diff(theta.double(), torch.zeros((), dtype=torch.float64)).abs()
+def simulate_runs(exp: FilterExperiment, sims: list[int]) -> Simulation:
+    """The simulations ``sims``, each from its own generator, so one does not depend on which others run."""
+    parts = [exp.model.simulate(1, exp.cfg.filter.steps, _generator(exp.seed, "truth", i)) for i in sims]
+    cat = (lambda name: None if getattr(parts[0], name) is None else torch.cat([getattr(p, name) for p in parts]))
+    return Simulation(truth=cat("truth"), inputs=cat("inputs"), obs_ticks=parts[0].obs_ticks,
+                      observations=cat("observations"), prior_mean=cat("prior_mean"), prior_cov=cat("prior_cov"))
 
 
-def _train_step(exp: FilterExperiment, phi, field, x: torch.Tensor, iterations: int, seed: int,
-                fresh: bool = False):
-    """Train the conditional maps of all simulations on their particles x (K, n) and simulated observations.
+def simulate(exp: FilterExperiment, u_assumed: float | None, sims: list[int], stop: _StopFlag | None = None,
+             desc: str = "") -> tuple[dict, list[dict], dict]:
+    """Simulations ``sims`` side by side: (seconds per filter, one result per simulation, diagnostics).
 
-    Returns the trainer. Fresh networks take their observation scaling from these observations;
-    warm-started ones keep theirs.
+    Every filter starts from the same prior particles and sees the same inputs and measurements;
+    with ``u_assumed`` the filters are told that constant input instead of the model's. Each
+    result holds the simulation's truth, inputs and measurements, every filter's point estimate
+    at every tick and its squared errors (the model's ``errors``); the first also the particles
+    the figures show.
     """
-    g = torch.Generator().manual_seed(seed)
-    # each particle with obs_per_particle independent observations: with one, phi can fit the
-    # particular noise draws of the 1000 pairs and the map over-contracts the particles
-    x = x.repeat(1, exp.cfg.filter.obs_per_particle)
-    y = exp.model.observe(x, g)
-    if fresh:
-        for net in (phi, field):
-            net.standardise_condition(y.to(exp.device))
-    perm = torch.argsort(torch.rand(x.shape[:2], generator=g), dim=1)  # one permutation per simulation
-    q_cond = torch.gather(y, 1, perm.unsqueeze(-1).expand_as(y))
-    data = exp.to_device(TrainData(p=x, q=x, p_cond=y, q_cond=q_cond))
-    opt = replace(exp.opt, iterations=iterations)
-    if not fresh:
-        # a fresh Adam's first steps move every weight by ~lr whatever its gradient; at the first
-        # step's lr that shakes a fitted map more than one step's new observation moves it
-        lr = exp.cfg.filter.lr_warm
-        opt = replace(opt, lr=lr, lr_final=min(opt.lr_final, lr))
-    trainer = Trainer(exp.manifold, phi, field, opt, seed=seed, device=exp.device, compile=exp.compile)
-    trainer.fit(data, progress=False)
-    return trainer
-
-
-@contextmanager
-def _quiet(name: str):
-    """Raise a logger to WARNING for the duration (the trainer's per-fit line, once per step, is noise here)."""
-    logger = logging.getLogger(name)
-    old = logger.level
-    logger.setLevel(logging.WARNING)
-    try:
-        yield
-    finally:
-        logger.setLevel(old)
-
-
-def simulate(exp: FilterExperiment, u_assumed: float, sims: list[int], stop: _StopFlag | None = None,
-             desc: str = "") -> tuple[dict, list[dict]]:
-    """Simulations ``sims`` side by side: (seconds per filter, one result per simulation).
-
-    Each result holds the truth, the observations, the filters' particles (steps + 1, n) and
-    their squared errors (steps,).
-
-    Every filter starts from the same prior particles and sees the same observations; the truth
-    moves with ``model.u_true``, the filters propagate with ``u_assumed``. Truths, particles, EnKF
-    and SIR draw from per-simulation generators, so they do not depend on which simulations run
-    together. The OT filter trains the conditional maps of all the simulations at every step as
-    one stacked network (each simulation its own weights, on its own particles paired with
-    simulated observations), warm-started from the previous step (``filter.warm_start``), and
-    applies each at its simulation's real observation.
-    """
-    model, f, mc = exp.model, exp.cfg.filter, exp.cfg.model
-    k_sims = len(sims)
-    truth, obs, theta0 = [], [], []
-    for sim in sims:
-        gt = _generator(exp.seed, "truth", sim)
-        th0 = float(model.sample_prior(1, gt)[0])
-        tr, ob = CircleDynamics(mc.u_true, mc.process_std).simulate(th0, f.steps, model, gt)
-        truth.append(tr)
-        obs.append(ob)
-        theta0.append(th0)
-    truth, obs = torch.stack(truth), torch.stack(obs)  # (K, steps), (K, steps, m)
-    filt = CircleDynamics(u_assumed, mc.process_std)
-    x0 = torch.stack([model.sample_prior(f.particles, _generator(exp.seed, "particles", sim)) for sim in sims])
-    x = {k: x0.clone() for k in FILTERS}
-    gens = {k: [_generator(exp.seed, k, sim) for sim in sims] for k in FILTERS}
-    traj = {k: [x0.clone()] for k in FILTERS}
-    sq_err = {k: torch.zeros(k_sims, f.steps, dtype=torch.float64) for k in FILTERS}
-    f_true = _f_origin(truth)
-    phi = field = None
+    sim = simulate_runs(exp, sims)
+    seen = sim if u_assumed is None else sim.with_constant_input(u_assumed)
     tag = tuple(sims)
-    seconds = dict.fromkeys(FILTERS, 0.0)  # analysis-step time of each filter, all simulations
+    filters = build_filters(exp, exp.cfg.filter.filters, _sub_seed(exp.seed, "networks", *tag))
+    gens = {k: _generator(exp.seed, k, *tag) for k in filters}
     with _quiet("otm.transport.trainer"):
-        for t in tqdm(range(f.steps), desc=desc or "filter", unit="step", dynamic_ncols=True, leave=False):
-            for k in FILTERS:
-                x[k] = torch.stack([filt.propagate(x[k][i], gens[k][i]) for i in range(k_sims)])
-            t0 = time.perf_counter()
-            fresh = phi is None or not f.warm_start
-            if fresh:
-                phi, field = exp.networks(_sub_seed(exp.seed, "networks", *tag, t), runs=k_sims)
-            iters = f.iterations_first if fresh else exp.opt.iterations
-            trainer = _train_step(exp, phi, field, x["ot"], iters, _sub_seed(exp.seed, "train", *tag, t), fresh)
-            x["ot"] = ConditionalMap.from_trainer(trainer).apply(x["ot"].to(exp.device),
-                                                                 obs[:, t].to(exp.device)).cpu()
-            t1 = time.perf_counter()
-            x["enkf"] = torch.stack([enkf_update_manifold(model, x["enkf"][i], obs[i, t], gens["enkf"][i])
-                                     for i in range(k_sims)])
-            t2 = time.perf_counter()
-            x["sir"] = torch.stack([sir_update(model, x["sir"][i], obs[i, t], gens["sir"][i])
-                                    for i in range(k_sims)])
-            t3 = time.perf_counter()
-            for k, dt in zip(FILTERS, (t1 - t0, t2 - t1, t3 - t2)):
-                seconds[k] += dt
-            for k in FILTERS:
-                traj[k].append(x[k].clone())
-                sq_err[k][:, t] = (_f_origin(x[k]).mean(-1) - f_true[:, t]) ** 2
-            log.debug("step %d: squared errors averaged over simulations %s", t,
-                      {k: round(float(sq_err[k][:, t].mean()), 5) for k in FILTERS})
-            if stop is not None and stop.signum is not None:
-                raise TrainingInterrupted(t, stop.signum)
-    traj = {k: torch.stack(v, dim=1) for k, v in traj.items()}  # (K, steps + 1, n)
-    log.info("analysis steps, %d simulations x %d steps: %s", k_sims, f.steps,
-             ", ".join(f"{k} {v:.1f} s" for k, v in seconds.items()))
-    results = [{"truth": torch.cat([torch.tensor([theta0[i]]), truth[i]]), "obs": obs[i, :, 0],
-                **{f"traj_{k}": traj[k][i] for k in FILTERS},
-                **{f"sq_err_{k}": sq_err[k][i] for k in FILTERS}} for i in range(k_sims)]
-    return seconds, results
+        out = run_filters(exp.model, seen, filters, gens, prior_seed=_sub_seed(exp.seed, "particles", *tag),
+                          stop=None if stop is None else (lambda: stop.signum), desc=desc or "filter")
+    results = []
+    for i in range(len(sims)):
+        res = {"truth": sim.truth[i], "inputs": None if seen.inputs is None else seen.inputs[i],
+               "observations": sim.observations[i], "obs_ticks": sim.obs_ticks,
+               "estimates": {k: v[i] for k, v in out.estimates.items()},
+               "sq_errors": {k: {e: v[i] for e, v in errs.items()} for k, errs in out.sq_errors.items()}}
+        if i == 0:
+            res["snapshots"] = out.snapshots
+            res["snapshot_ticks"] = out.snapshot_ticks
+        results.append(res)
+    log.info("filters, %d simulations x %d ticks: %s", len(sims), sim.steps,
+             ", ".join(f"{k} {v:.1f} s" for k, v in out.seconds.items()))
+    return out.seconds, results, out.diagnostics
+
+
+def _setups(f) -> dict:
+    """setup name -> the constant input the filters are told (None: the model's own inputs)."""
+    return dict(f.u_assumed) if f.u_assumed else {"default": None}
+
+
+def _score(model, sims: list[dict]) -> dict:
+    """Per-tick mean squared errors over the simulations and their time averages, per filter and error."""
+    filters = list(sims[0]["sq_errors"])
+    errors = list(sims[0]["sq_errors"][filters[0]])
+    labels = model.error_labels
+    mse = {k: {e: torch.stack([r["sq_errors"][k][e] for r in sims]).mean(0) for e in errors} for k in filters}
+    key = errors[0]
+    out = {"errors": errors,
+           "mse": {k: mse[k][key].tolist() for k in filters},
+           "mse_time_avg": {k: float(mse[k][key].mean()) for k in filters},
+           "mse_time_avg_per_simulation": {k: [float(r["sq_errors"][k][key].mean()) for r in sims] for k in filters},
+           "rmse": {k: {e: math.sqrt(float(mse[k][e].mean())) * labels.get(e, (e, "", 1.0))[2] for e in errors}
+                    for k in filters}}
+    if "ot" in filters and "sir" in filters:
+        a = out["mse_time_avg"]
+        out["ot_over_sir"] = a["ot"] / a["sir"] if a["sir"] > 0 else None
+    return out, mse
+
+
+def rmse_table(numbers: dict, labels: dict) -> str:
+    """Markdown: the root mean square error of every filter over all ticks and runs, one row per setup and filter."""
+    setups = numbers["setups"]
+    errors = next(iter(setups.values()))["errors"]
+    head = [f"{labels.get(e, (e, '', 1))[0]} RMSE" + (f" ({labels[e][1]})" if labels.get(e, (e, ''))[1] else "")
+            for e in errors]
+    lines = ["| setup | filter | " + " | ".join(head) + " | time (s) |", "|---|---|" + "---|" * (len(errors) + 1)]
+    for name, v in setups.items():
+        secs = numbers.get("timing", {}).get("filter_s_per_setup", {}).get(name, {})
+        for k, errs in v["rmse"].items():
+            t = f"{secs[k]:.1f}" if k in secs else "–"
+            lines.append(f"| {name} | {k} | " + " | ".join(f"{errs[e]:.4g}" for e in errors) + f" | {t} |")
+    return "\n".join(lines) + (f"\n\n{numbers['simulations']} runs x {numbers['steps']} ticks, "
+                               f"{numbers['particles']} particles, seed {numbers['seed']}.\n")
 
 
 def run_dynamic(exp: FilterExperiment, run: RunDir, resume: bool = False) -> dict:
     """The sequential filters in ``run``: every setup of ``filter.u_assumed``, ``filter.simulations`` each."""
-    cfg, f, mc = exp.cfg, exp.cfg.filter, exp.cfg.model
+    cfg, f, mc, model = exp.cfg, exp.cfg.filter, exp.cfg.model, exp.model
     out_dir = run.path
     ckpt = run.checkpoint
+    setups = _setups(f)
     # everything the finished simulations depend on; more simulations or other setups may be added
     schedule = {k: v for k, v in asdict(f).items() if k not in ("simulations", "u_assumed")}
     meta = {**exp.meta(), "seed": exp.seed, "model_config": asdict(mc), "filter": schedule,
             "optimizer": asdict(cfg.optimizer)}
-    done: dict = {name: {} for name in f.u_assumed}   # setup -> {sim index (str): results}
+    done: dict = {name: {} for name in setups}   # setup -> {sim index (str): results}
     if resume:
         state = load_checkpoint(ckpt)
         check_compatible(state.get("meta", {}), meta, ckpt)
         if "dynamic" not in state:
             raise CheckpointError(f"{ckpt}: holds no dynamic-filter results")
         for name, sims in state["dynamic"].items():
-            if name in done and state.get("u_assumed", {}).get(name) == f.u_assumed[name]:
+            if name in done and state.get("u_assumed", {}).get(name) == setups[name]:
                 done[name] = {k: v for k, v in sims.items() if int(k) < f.simulations}
         log.info("resumed from %s: %s simulations done", ckpt, {k: len(v) for k, v in done.items()})
 
     def save():
-        save_checkpoint(ckpt, {"meta": meta, "u_assumed": dict(f.u_assumed), "dynamic": done})
+        save_checkpoint(ckpt, {"meta": meta, "u_assumed": setups, "dynamic": done})
 
     t0 = time.perf_counter()
-    wall: dict = {}
-    filter_time: dict = {}
+    wall, filter_time, diagnostics = {}, {}, {}
     with _catch_signals() as stop:
-        for j, (name, u) in enumerate(f.u_assumed.items()):
+        for j, (name, u) in enumerate(setups.items()):
             todo = [sim for sim in range(f.simulations) if str(sim) not in done[name]]
             if not todo:
                 continue
-            log.info("setup %s (u_assumed=%g, u_true=%g): %d simulations side by side [%d/%d]", name, u,
-                     mc.u_true, len(todo), j + 1, len(f.u_assumed))
+            log.info("setup %s%s: %d simulations side by side [%d/%d]", name,
+                     "" if u is None else f" (the filters are told u={u:g})", len(todo), j + 1, len(setups))
             t_setup = time.perf_counter()
             try:
-                seconds, results = simulate(exp, u, todo, stop, desc=f"{name} [{j + 1}/{len(f.u_assumed)}]")
+                seconds, results, diag = simulate(exp, u, todo, stop, desc=f"{name} [{j + 1}/{len(setups)}]")
             except TrainingInterrupted:
                 save()  # the finished setups; this one starts again on resume
                 raise
             wall[name] = time.perf_counter() - t_setup
             filter_time[name] = seconds
+            diagnostics[name] = diag
             for sim, res in zip(todo, results):
-                # sim 0 keeps its trajectories for the figure; the others only their errors
-                done[name][str(sim)] = res if sim == 0 else {k: v for k, v in res.items() if k.startswith("sq_err")}
+                done[name][str(sim)] = res
             save()
     wall_total = time.perf_counter() - t0
 
-    numbers: dict = {"model": mc.name, "manifold": exp.manifold.name, "steps": f.steps, "particles": f.particles,
-                     "simulations": f.simulations, "u_true": mc.u_true, "process_std": mc.process_std,
-                     "noise_std": exp.model.noise_std, "ell": exp.model.ell, "seed": exp.seed,
+    numbers: dict = {"model": mc.name, "kind": mc.kind, "manifold": exp.manifold.name, "steps": f.steps,
+                     "particles": f.particles, "simulations": f.simulations, "filters": list(f.filters),
+                     "noise_std": model.noise_std, "seed": exp.seed,
+                     **{k: getattr(mc, k) for k in type(model).settings_keys}, "params": dict(mc.params),
                      "iterations_first": f.iterations_first, "iterations": cfg.optimizer.iterations,
-                     "lr_warm": f.lr_warm, "warm_start": f.warm_start, "wall_time_s": wall_total, "setups": {}}
-    arrays: dict = {"time": np.arange(f.steps + 1)}
-    for name, u in f.u_assumed.items():
+                     "lr_warm": f.lr_warm, "warm_start": f.warm_start, "obs_per_particle": f.obs_per_particle,
+                     "wall_time_s": wall_total, "setups": {}}
+    arrays: dict = {}
+    rms_per_tick: dict = {}
+    for name, u in setups.items():
         sims = [done[name][str(i)] for i in range(f.simulations)]
-        mse = {k: torch.stack([r[f"sq_err_{k}"] for r in sims]).mean(0) for k in FILTERS}
-        per_sim = {k: [float(r[f"sq_err_{k}"].mean()) for r in sims] for k in FILTERS}
-        numbers["setups"][name] = {"u_assumed": u, "mse": {k: v.tolist() for k, v in mse.items()},
-                                   "mse_time_avg": {k: float(v.mean()) for k, v in mse.items()},
-                                   "mse_time_avg_per_simulation": per_sim}
-        avg = numbers["setups"][name]["mse_time_avg"]
-        numbers["setups"][name]["ot_over_sir"] = avg["ot"] / avg["sir"] if avg["sir"] > 0 else None
+        scored, mse = _score(model, sims)
+        numbers["setups"][name] = {"u_assumed": u, **scored}
+        if name in diagnostics:
+            numbers["setups"][name]["diagnostics"] = diagnostics[name]
+        labels = model.error_labels
+        rms_per_tick[name] = {k: {e: np.sqrt(_native(v)) * labels.get(e, (e, "", 1.0))[2] for e, v in errs.items()}
+                              for k, errs in mse.items()}
         first = sims[0]
+        snaps = first["snapshots"]
+        obs0 = _native(first["observations"])
         arrays[f"{name}_true"] = _native(first["truth"])
-        arrays[f"{name}_obs"] = _native(first["obs"])
-        for k in FILTERS:
-            arrays[f"{name}_{k}"] = _native(first[f"traj_{k}"])
-            arrays[f"{name}_mse_{k}"] = _native(mse[k])
-    numbers["key_metric"] = float(np.mean([v["mse_time_avg"]["ot"] for v in numbers["setups"].values()]))
-    if filter_time:  # this session's seconds: each setup's wall time, each filter's analysis steps
+        arrays[f"{name}_obs"] = obs0[:, 0] if obs0.shape[-1] == 1 else obs0
+        arrays[f"{name}_snapshot_ticks"] = np.asarray(first["snapshot_ticks"])
+        for k in f.filters:
+            arrays[f"{name}_{k}"] = _native(snaps[k])
+            arrays[f"{name}_mse_{k}"] = _native(mse[k][scored["errors"][0]])
+            arrays[f"{name}_estimate_{k}"] = np.stack([_native(r["estimates"][k]) for r in sims]).astype(np.float32)
+        # everything an outside script needs to rescore every run
+        arrays[f"{name}_truth_all"] = np.stack([_native(r["truth"]) for r in sims])
+        if first["inputs"] is not None:
+            arrays[f"{name}_inputs"] = np.stack([_native(r["inputs"]) for r in sims]).astype(np.float32)
+        arrays[f"{name}_observations"] = np.stack([_native(r["observations"]) for r in sims])
+        arrays[f"{name}_obs_ticks"] = _native(first["obs_ticks"])
+    arrays["time"] = np.arange(f.steps + 1)
+    numbers["key_metric"] = float(np.mean([v["mse_time_avg"][f.filters[0]] for v in numbers["setups"].values()]))
+    if filter_time:  # this session's seconds: each setup's wall time, each filter's predict and update calls
         numbers["timing"] = {"setup_wall_s": wall, "filter_s_per_setup": filter_time, "compiled": exp.compile}
-        numbers["filter_time_s"] = {k: sum(v[k] for v in filter_time.values()) for k in FILTERS}
+        numbers["filter_time_s"] = {k: sum(v[k] for v in filter_time.values()) for k in f.filters}
     np.savez(out_dir / "trajectories.npz", **arrays)
+    (out_dir / "rmse.md").write_text(rmse_table(numbers, model.error_labels))
 
     from otm.plots import filtering as fplots
 
-    fplots.plot_dynamic(out_dir, arrays, list(f.u_assumed), dict(f.u_assumed), mc.u_true,
-                        title=cfg.title or "S1 dynamic")
+    title = cfg.title or mc.name
+    fplots.plot_errors(out_dir, np.arange(1, f.steps + 1), rms_per_tick, model.error_labels, title)
+    fplots.sequence_figures(model, out_dir, arrays, numbers["setups"], title)
     for name, v in numbers["setups"].items():
-        log.info("setup %s: time-averaged MSE of d(theta, 0): OT %.4f, EnKF %.4f, SIR %.4f", name,
-                 v["mse_time_avg"]["ot"], v["mse_time_avg"]["enkf"], v["mse_time_avg"]["sir"])
+        log.info("setup %s: root mean square errors %s", name,
+                 "; ".join(f"{k.upper()} " + ", ".join(f"{e} {r:.4g}" for e, r in errs.items())
+                           for k, errs in v["rmse"].items()))
     return numbers
 
 

@@ -10,6 +10,8 @@ import logging
 
 import torch
 
+from otm.filtering.sequential import ParticleFilter
+
 log = logging.getLogger(__name__)
 
 
@@ -34,16 +36,11 @@ def resample(x: torch.Tensor, w: torch.Tensor, generator: torch.Generator | None
     """
     n = x.shape[0] if n is None else int(n)
     w = w.double()
-    w = w / w.sum()
     if method == "systematic":
-        u = (torch.arange(n, dtype=torch.float64) + torch.rand((), generator=generator, dtype=torch.float64)) / n
-        cdf = torch.cumsum(w, 0)
-        idx = torch.searchsorted(cdf, u.to(cdf.device), right=True).clamp_max(w.numel() - 1)
-    elif method == "multinomial":
-        idx = torch.multinomial(w, n, replacement=True, generator=generator)
-    else:
-        raise ValueError(f"resampling method {method!r}: allowed systematic, multinomial")
-    return x[idx]
+        return resample_runs(x[None], w[None].log(), generator, n)[0]
+    if method == "multinomial":
+        return x[torch.multinomial(w / w.sum(), n, replacement=True, generator=generator)]
+    raise ValueError(f"resampling method {method!r}: allowed systematic, multinomial")
 
 
 def sir_update(model, x: torch.Tensor, y: torch.Tensor, generator: torch.Generator | None = None,
@@ -52,3 +49,39 @@ def sir_update(model, x: torch.Tensor, y: torch.Tensor, generator: torch.Generat
     w = importance_weights(model, x, y)
     log.debug("SIR update: ESS %.1f of %d", effective_sample_size(w), x.shape[0])
     return resample(x, w, generator, method)
+
+
+def resample_runs(x: torch.Tensor, logw: torch.Tensor, generator: torch.Generator | None = None,
+                  n: int | None = None) -> torch.Tensor:
+    """Systematic resampling of every run at once: x (K, N, *point), log-weights (K, N) -> (K, n, *point)."""
+    k, big_n = logw.shape
+    n = big_n if n is None else int(n)
+    w = torch.softmax(logw.double(), dim=-1)
+    u = (torch.arange(n, dtype=torch.float64) + torch.rand(k, 1, generator=generator, dtype=torch.float64)) / n
+    cdf = torch.cumsum(w, -1)
+    idx = torch.searchsorted(cdf, u.to(cdf.device), right=True).clamp_max(big_n - 1)
+    return x[torch.arange(k, device=x.device)[:, None], idx.to(x.device)]
+
+
+class SIRFilter(ParticleFilter):
+    """The bootstrap particle filter: propagate, weight by the likelihood, resample systematically.
+
+    The effective sample size of every update (before resampling, averaged over the runs) is kept
+    in ``diagnostics["ess"]``.
+    """
+
+    name = "sir"
+
+    def __init__(self, particles: int):
+        super().__init__(particles)
+        self.ess: list[float] = []
+
+    def update(self, y):
+        logw = self.model.log_likelihood(y, self.x)
+        w = torch.softmax(logw.double(), dim=-1)
+        self.ess.append(float((1.0 / (w * w).sum(-1)).mean()))
+        self.x = resample_runs(self.x, logw, self.generator)
+
+    @property
+    def diagnostics(self):
+        return {"ess": self.ess, "ess_min": min(self.ess) if self.ess else None}

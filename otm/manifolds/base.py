@@ -105,13 +105,15 @@ class Manifold(ABC):
         return g / self.metric_diag().to(g)
 
     def mean(self, x: torch.Tensor, iters: int = 20, tol: float = 1e-7) -> torch.Tensor:
-        """A mean point of the samples x (n, ...): here the Karcher (Frechet) fixed point
-        b <- exp_b(mean_i log_b(x_i)) from x[0]; manifolds with a closed form override it."""
-        b = x[0]
+        """A mean point of the samples x (*lead, n, *point) -> (*lead, *point): here the Karcher (Frechet)
+        fixed point b <- exp_b(mean_i log_b(x_i)) from the first sample; manifolds with a closed form
+        override it."""
+        axis = x.dim() - len(self.point_shape) - 1
+        b = x.select(axis, 0)
         for _ in range(iters):
-            v = self.log(b.expand_as(x), x).mean(0)
+            v = self.log(b.unsqueeze(axis).expand_as(x), x).mean(axis)
             b = self.exp(b, v)
-            if float(v.norm()) < tol:
+            if float(v.norm(dim=-1).max()) < tol:
                 break
         return b
 

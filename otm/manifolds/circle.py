@@ -60,7 +60,7 @@ class Circle(Manifold):
 
     def mean(self, x, iters=20, tol=1e-7):
         """The circular mean atan2(mean sin, mean cos)."""
-        return wrap_angle(torch.atan2(torch.sin(x).mean(0), torch.cos(x).mean(0)))
+        return wrap_angle(torch.atan2(torch.sin(x).mean(-1), torch.cos(x).mean(-1)))
 
     def wrap(self, z):
         return wrap_angle(z)

@@ -38,7 +38,7 @@ class Euclidean(Manifold):
         return low + (high - low) * torch.rand(n, self.dim, generator=generator)
 
     def mean(self, x, iters=20, tol=1e-7):
-        return x.mean(0)
+        return x.mean(-2)
 
     def __repr__(self):
         return f"Euclidean(dim={self.dim})"

@@ -44,8 +44,8 @@ class SE2(Manifold):
     def mean(self, x, iters=20, tol=1e-7):
         """Mean position and circular mean heading (the product metric's Frechet mean, near the data)."""
         th = x[..., 2]
-        head = torch.atan2(torch.sin(th).mean(0), torch.cos(th).mean(0)).reshape(1)
-        return self.wrap(torch.cat([x[..., :2].mean(0), head]))
+        head = torch.atan2(torch.sin(th).mean(-1), torch.cos(th).mean(-1)).unsqueeze(-1)
+        return self.wrap(torch.cat([x[..., :2].mean(-2), head], dim=-1))
 
     def wrap(self, z):
         return torch.cat([z[..., :2], wrap_angle(z[..., 2:])], dim=-1)

@@ -42,7 +42,7 @@ class Torus(Manifold):
 
     def mean(self, x, iters=20, tol=1e-7):
         """The circular mean of each angle."""
-        return wrap_angle(torch.atan2(torch.sin(x).mean(0), torch.cos(x).mean(0)))
+        return wrap_angle(torch.atan2(torch.sin(x).mean(-2), torch.cos(x).mean(-2)))
 
     def wrap(self, z):
         return wrap_angle(z)

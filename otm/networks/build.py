@@ -10,13 +10,17 @@ from otm.settings import NetworkSettings
 
 
 def build_networks(manifold: Manifold, net: NetworkSettings, seed: int, device, cond_dim: int = 0,
-                   runs: int = 1) -> tuple[Potential, VectorField]:
+                   runs: int = 1, standardise_state: bool = False,
+                   affine_part: bool = False) -> tuple[Potential, VectorField]:
     """phi and U seeded by ``torch.manual_seed(seed)`` on ``device``; ``runs`` of each stacked.
 
-    ``cond_dim`` > 0: conditional networks reading an observation y in R^cond_dim next to the point.
+    ``cond_dim`` > 0: conditional networks reading an observation y in R^cond_dim next to the point;
+    ``standardise_state``: networks that standardise the embedded point (a filter's re-centring);
+    ``affine_part``: U with a Gaussian (affine) part a filter fits at each update.
     """
     torch.manual_seed(seed)
     kw = net.body_kwargs()
-    phi = Potential(manifold, cond_dim=cond_dim, runs=runs, **kw).to(device)
-    field = VectorField(manifold, cond_dim=cond_dim, runs=runs, **kw).to(device)
+    phi = Potential(manifold, cond_dim=cond_dim, runs=runs, standardise_state=standardise_state, **kw).to(device)
+    field = VectorField(manifold, cond_dim=cond_dim, runs=runs, standardise_state=standardise_state,
+                        affine_part=affine_part, **kw).to(device)
     return phi, field

@@ -23,7 +23,9 @@ SIR_COLOR = "#2ca02c"          # green: SIR
 ENKF_COLOR = "#ff7f0e"         # orange: EnKF
 EXACT_COLOR = "k"              # black: exact posterior
 MODE_COLORS = ("#9467bd", "#8c564b")   # the two consistent states
-FILTER_STYLE = {"enkf": ("EnKF", ENKF_COLOR), "sir": ("SIR", SIR_COLOR), "ot": ("OT", OT_COLOR)}
+IEKF_COLOR = "#1f77b4"         # blue: the invariant EKF
+FILTER_STYLE = {"enkf": ("EnKF", ENKF_COLOR), "sir": ("SIR", SIR_COLOR), "ot": ("OT", OT_COLOR),
+                "iekf": ("IEKF", IEKF_COLOR)}
 
 
 def _range_h(ell: float, theta: np.ndarray) -> np.ndarray:
@@ -200,7 +202,7 @@ def plot_dynamic(out_dir: Path, arrays: dict, setups: list[str], u_assumed: dict
     rng = _rng()
     paths = []
     t = np.asarray(arrays["time"])
-    filters = [k for k in ("enkf", "sir", "ot") if f"{setups[0]}_{k}" in arrays]
+    filters = [k for k in FILTER_STYLE if f"{setups[0]}_{k}" in arrays]
     fig = _figure(title, "particles (dots) and the true heading (line), first simulation",
                   (4.2 * len(filters), 3.3 * len(setups) + 0.6))
     axes = np.atleast_2d(fig.subplots(len(setups), len(filters), sharex=True, sharey=True))
@@ -238,3 +240,118 @@ def plot_dynamic(out_dir: Path, arrays: dict, setups: list[str], u_assumed: dict
     axes[0].set_ylabel("MSE")
     paths.append(_save(fig, out_dir, "mse.png"))
     return paths
+
+
+# ---- which figures a model gets --------------------------------------------------------
+
+#: model class -> fn(model, out_dir, arrays, modes, settings, extra, title) for the static runner
+STATIC_FIGURES: dict = {}
+#: model class -> fn(model, out_dir, arrays, setups, title) for the sequential runner (besides errors.png)
+SEQUENCE_FIGURES: dict = {}
+
+
+def figure_for(table: dict, model):
+    """The figure function registered for the model's class or its nearest base class, else None."""
+    for cls in type(model).__mro__:
+        if cls in table:
+            return table[cls]
+    return None
+
+
+def _register_paper_figures() -> None:
+    from otm.filtering.localization import SE2Localization
+    from otm.filtering.models import CircleRangeSensor, LinearGaussian, PoseRangeSensor, RotationSensor
+
+    def s1(model, out_dir, arrays, modes, ms, extra, title):
+        return plot_s1_static(out_dir, model.ell, arrays, modes, ms.exact["n_grid"], title=title or "S1")
+
+    def se2(model, out_dir, arrays, modes, ms, extra, title):
+        import torch
+        h = lambda a: np.asarray(model.h(torch.as_tensor(a))[..., 0])  # noqa: E731
+        h_true = None if arrays.get("x_true") is None else float(h(arrays["x_true"][None])[0])
+        return plot_se2_static(out_dir, arrays, h(arrays["prior"]), h(arrays["ot"]), h_true, title=title or "SE(2)")
+
+    def so3(model, out_dir, arrays, modes, ms, extra, title):
+        comps = [tuple(ij) for ij in ms.plot_components or [(1, 1), (1, 2), (2, 1)]]
+        return plot_so3_static(out_dir, arrays, np.asarray(modes), comps, title=title or "SO(3)")
+
+    def linear(model, out_dir, arrays, modes, ms, extra, title):
+        if model.manifold.dim != 1:
+            return []
+        return plot_linear_gaussian(out_dir, arrays, extra["exact_mean"][0], extra["exact_cov"][0][0],
+                                    title=title or "R^1")
+
+    def s1_sequence(model, out_dir, arrays, setups, title):
+        u = {name: v.get("u_assumed", model.u_true) for name, v in setups.items()}
+        return plot_dynamic(out_dir, arrays, list(setups), u, model.u_true, title=title or "S1 dynamic")
+
+    STATIC_FIGURES.update({CircleRangeSensor: s1, PoseRangeSensor: se2, RotationSensor: so3, LinearGaussian: linear})
+    SEQUENCE_FIGURES[CircleRangeSensor] = s1_sequence
+    SEQUENCE_FIGURES[SE2Localization] = lambda model, out_dir, arrays, setups, title: [
+        plot_planar_trajectory(out_dir, arrays, list(setups)[0], title=title or "SE(2) localization")]
+
+
+def plot_planar_trajectory(out_dir: Path, arrays: dict, setup: str, title: str) -> Path:
+    """``trajectory.png``: the first run's true path, its position measurements and every filter's estimate."""
+    fig = _figure(title, "first run: true path, position measurements and the filters' estimates", (7.0, 6.4))
+    ax = fig.add_subplot()
+    truth = np.asarray(arrays[f"{setup}_truth_all"][0])
+    ax.plot(truth[:, 0], truth[:, 1], color="k", lw=2.2, label="truth")
+    obs = np.asarray(arrays[f"{setup}_observations"][0])
+    ax.scatter(obs[:, 0], obs[:, 1], s=14, color="#d62728", marker="x", label="measurements", zorder=3)
+    for key in arrays:
+        prefix = f"{setup}_estimate_"
+        if key.startswith(prefix):
+            k = key[len(prefix):]
+            label, color = FILTER_STYLE.get(k, (k.upper(), None))
+            est = np.asarray(arrays[key][0])
+            ax.plot(est[:, 0], est[:, 1], lw=1.2, color=color, label=label)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    return _save(fig, out_dir, "trajectory.png")
+
+
+def static_figures(model, out_dir: Path, arrays: dict, modes, settings, extra: dict, title: str) -> list[Path]:
+    """The static runner's figures of ``model`` (none for a model without one registered)."""
+    if not STATIC_FIGURES:
+        _register_paper_figures()
+    fn = figure_for(STATIC_FIGURES, model)
+    return [] if fn is None else fn(model, out_dir, arrays, modes, settings, extra, title)
+
+
+def plot_errors(out_dir: Path, ticks: np.ndarray, rms: dict, labels: dict, title: str) -> Path:
+    """``errors.png``: root mean square error of each filter against time, one panel per error and setup.
+
+    rms: setup -> filter -> error -> (T,) values already in the reported unit.
+    """
+    setups = list(rms)
+    errors = list(next(iter(rms[setups[0]].values())))
+    fig = _figure(title, "root mean square error over the runs", (5.0 * len(errors), 3.6 * len(setups) + 0.4))
+    axes = np.atleast_2d(fig.subplots(len(setups), len(errors), sharex=True, squeeze=False))
+    for r, setup in enumerate(setups):
+        for c, err in enumerate(errors):
+            ax = axes[r, c]
+            for k, errs in rms[setup].items():
+                label, color = FILTER_STYLE.get(k, (k.upper(), None))
+                ax.plot(ticks, errs[err], lw=1.4, color=color, label=label)
+            name, unit, _ = labels.get(err, (err, "", 1.0))
+            ax.set_ylabel(f"{name} error" + (f" ({unit})" if unit else ""))
+            ax.set_title(setup if len(setups) > 1 else name, fontsize="medium")
+            ax.set_ylim(bottom=0)
+            ax.grid(alpha=0.3)
+            if r == len(setups) - 1:
+                ax.set_xlabel("tick")
+            if r == 0 and c == 0:
+                ax.legend(loc="best", fontsize="small")
+    return _save(fig, out_dir, "errors.png")
+
+
+def sequence_figures(model, out_dir: Path, arrays: dict, setups: dict, title: str) -> list[Path]:
+    """The sequential runner's model-specific figures (errors.png is drawn for every model)."""
+    if not STATIC_FIGURES:
+        _register_paper_figures()
+    fn = figure_for(SEQUENCE_FIGURES, model)
+    return [] if fn is None else fn(model, out_dir, arrays, setups, title)

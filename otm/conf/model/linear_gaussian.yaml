@@ -7,7 +7,7 @@ defaults:
 model:
   name: linear_gaussian
   mode: static
-  sensor: linear_gaussian
+  kind: linear_gaussian
   m0: [0.0]              # prior mean (length = manifold.dim)
   P0: [[1.0]]            # prior covariance (d x d)
   H: [[1.0]]             # observation matrix (m x d)

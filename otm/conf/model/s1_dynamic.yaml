@@ -9,7 +9,7 @@ defaults:
 model:
   name: s1_dynamic
   mode: dynamic
-  sensor: circle_range
+  kind: circle_range
   ell: 0.5
   noise_std: 0.1         # observation noise std (paper: variance 1e-2)
   process_std: 0.1       # process noise std (paper: variance 1e-2)

@@ -8,7 +8,7 @@ defaults:
 model:
   name: s1_static
   mode: static
-  sensor: circle_range
+  kind: circle_range
   ell: 0.5               # distance of the robot from the centre (the paper does not state it)
   noise_std: 0.1         # the paper's W ~ N(0, 1e-2)
   y: null                # the observation; null: a true heading is drawn from the prior (seeded) and observed

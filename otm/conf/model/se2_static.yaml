@@ -8,7 +8,7 @@ defaults:
 model:
   name: se2_static
   mode: static
-  sensor: pose_range
+  kind: pose_range
   noise_std: 0.1
   x_low: -1.0
   x_high: 1.0

@@ -8,7 +8,7 @@ defaults:
 model:
   name: so3_static
   mode: static
-  sensor: rotation
+  kind: rotation
   noise_std: 0.1
   # the paper's example observation h(R) = (1, 0, 0, 1/sqrt 2); null: a true R is drawn and observed
   y: [1.0, 0.0, 0.0, 0.7071067811865476]

@@ -1,0 +1,144 @@
+"""The sequential OT filter (Al-Jarrah et al. 2023): a conditional transport map trained at every update.
+
+At each measurement the filter trains, for every run at once (one stacked network, each run its
+own weights), the conditional map of eq. max-min-OT-FPF on its current particles paired with
+observations simulated through the model, and moves the particles with T(x, y) = exp_x(-U(x, y))
+at the run's real measurement. Later updates warm-start from the previous networks.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from contextlib import contextmanager
+from dataclasses import replace
+
+import torch
+
+from otm.filtering.conditional import ConditionalMap
+from otm.filtering.sequential import ParticleFilter
+from otm.networks import build_networks
+from otm.transport.trainer import Trainer, TrainData
+
+log = logging.getLogger(__name__)
+
+
+@contextmanager
+def quiet(name: str):
+    """Raise a logger to WARNING for the duration (the trainer's per-fit line, once per update, is noise here)."""
+    logger = logging.getLogger(name)
+    old = logger.level
+    logger.setLevel(logging.WARNING)
+    try:
+        yield
+    finally:
+        logger.setLevel(old)
+
+
+def _sqrtm(m: torch.Tensor, inverse: bool = False) -> torch.Tensor:
+    """Symmetric square root (or its inverse) of SPD matrices (..., d, d), by eigendecomposition."""
+    lam, q = torch.linalg.eigh(m)
+    lam = lam.clamp_min(1e-12 * lam.abs().amax(-1, keepdim=True).clamp_min(1e-300))
+    r = lam.rsqrt() if inverse else lam.sqrt()
+    return (q * r.unsqueeze(-2)) @ q.transpose(-1, -2)
+
+
+def gaussian_conditional_map(manifold, x: torch.Tensor, y: torch.Tensor):
+    """The OT map of the Gaussian fit to joint pairs (x, y): per run (base, A, B, y_bar, c).
+
+    In tangent coordinates v = log_base(x) at each run's mean point: the prior N(v_bar, P) goes to the
+    Gaussian posterior N(v_bar + B (y - y_bar), P_y), B = C_vy C_yy^-1, P_y = P - B C_yv, by the
+    Brenier map v -> A v + B (y - y_bar) + c with A = P^-1/2 (P^1/2 P_y P^1/2)^1/2 P^-1/2 and
+    c = (I - A) v_bar. x (K, N, *point), y (K, N, m), float64 inside.
+    """
+    base = manifold.mean(x)
+    v = manifold.log(base.unsqueeze(1).expand_as(x), x).double()
+    yd = y.double()
+    n, d = v.shape[1], v.shape[-1]
+    vm, ym = v.mean(1), yd.mean(1)
+    dv, dy = v - vm[:, None], yd - ym[:, None]
+    p_vv = dv.transpose(1, 2) @ dv / (n - 1)
+    p_vy = dv.transpose(1, 2) @ dy / (n - 1)
+    p_yy = dy.transpose(1, 2) @ dy / (n - 1)
+    gain = torch.linalg.solve(p_yy, p_vy.transpose(1, 2)).transpose(1, 2)          # (K, d, m)
+    eye = torch.eye(d, dtype=torch.float64, device=v.device)
+    reg = 1e-9 * p_vv.diagonal(dim1=-2, dim2=-1).mean(-1)[:, None, None] * eye
+    p = p_vv + reg
+    p_y = p - gain @ p_vy.transpose(1, 2)
+    p_y = 0.5 * (p_y + p_y.transpose(1, 2)) + reg
+    half, ihalf = _sqrtm(p), _sqrtm(p, inverse=True)
+    a = ihalf @ _sqrtm(half @ p_y @ half) @ ihalf
+    c = ((eye - a) @ vm[..., None]).squeeze(-1)
+    return base, a, gain, ym, c
+
+
+class OTFilter(ParticleFilter):
+    """Particles moved by a conditional OT map trained on them at every update.
+
+    ``network`` and ``optimizer`` are :class:`~otm.settings.NetworkSettings` and
+    :class:`~otm.settings.OptimizerSettings` (the later updates' iterations); ``schedule`` is the
+    :class:`~otm.settings.SequentialSettings` (``iterations_first``, ``lr_warm``, ``warm_start``,
+    ``obs_per_particle``). ``seed`` seeds the networks and the training of every update.
+    """
+
+    name = "ot"
+
+    def __init__(self, particles: int, network, optimizer, schedule, seed: int = 0, device="cpu",
+                 compile: bool = False):
+        super().__init__(particles)
+        self.network, self.opt, self.schedule = network, optimizer, schedule
+        self.seed, self.device, self.compile = int(seed), torch.device(device), bool(compile)
+        self.train_seconds = 0.0
+        self.updates = 0
+        self.final_objective: list[float] = []
+
+    def start(self, model, sim, generator, prior_generator=None):
+        super().start(model, sim, generator, prior_generator)
+        self.phi = self.field = None
+        self.updates = 0
+
+    def update(self, y):
+        s, model = self.schedule, self.model
+        runs = self.x.shape[0]
+        fresh = self.phi is None or not s.warm_start
+        t0 = time.perf_counter()
+        g = torch.Generator().manual_seed(int(torch.randint(2 ** 62, (), generator=self.generator)))
+        if fresh:
+            self.phi, self.field = build_networks(model.manifold, self.network,
+                                                  int(torch.randint(2 ** 31, (), generator=g)), self.device,
+                                                  cond_dim=model.obs_dim, runs=runs,
+                                                  standardise_state=s.recentre, affine_part=s.gaussian_part)
+        # each particle with obs_per_particle independent observations: with one, phi can fit the
+        # particular noise draws of the pairs and the map over-contracts the particles
+        x = self.x.repeat_interleave(s.obs_per_particle, dim=1)
+        yy = model.observe(x, g)
+        if s.gaussian_part:
+            self.field.set_affine_part(*gaussian_conditional_map(model.manifold, x.to(self.device),
+                                                                 yy.to(self.device)))
+        if fresh or s.recentre:
+            for net in (self.phi, self.field):
+                net.standardise_condition(yy.to(self.device))
+                if s.recentre:
+                    net.standardise_state(self.x.to(self.device))
+        perm = torch.argsort(torch.rand(x.shape[:2], generator=g), dim=1)  # one permutation per run
+        q_cond = torch.gather(yy, 1, perm.unsqueeze(-1).expand_as(yy))
+        dev = self.device
+        data = TrainData(p=x.to(dev), q=x.to(dev), p_cond=yy.to(dev), q_cond=q_cond.to(dev))
+        opt = replace(self.opt, iterations=s.iterations_first if fresh else self.opt.iterations)
+        if not fresh:
+            # a fresh Adam's first steps move every weight by ~lr whatever its gradient; at the first
+            # update's lr that shakes a fitted map more than one measurement moves it
+            opt = replace(opt, lr=s.lr_warm, lr_final=min(opt.lr_final, s.lr_warm))
+        trainer = Trainer(model.manifold, self.phi, self.field, opt, seed=int(torch.randint(2 ** 31, (), generator=g)),
+                          device=dev, compile=self.compile)
+        with quiet("otm.transport.trainer"):
+            trainer.fit(data, progress=False)
+        if trainer.history.objective:
+            self.final_objective.append(float(trainer.history.objective[-1]))
+        self.x = ConditionalMap.from_trainer(trainer).apply(self.x.to(dev), y.to(dev)).to(self.x.device)
+        self.train_seconds += time.perf_counter() - t0
+        self.updates += 1
+
+    @property
+    def diagnostics(self):
+        return {"train_seconds": self.train_seconds, "updates": self.updates}
