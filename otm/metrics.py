@@ -137,3 +137,13 @@ def rms_geodesic_error(manifold, a: torch.Tensor, b: torch.Tensor) -> float:
     """Root-mean-square geodesic distance between paired points."""
     with torch.no_grad():
         return float(manifold.sq_dist(a.double(), b.double()).clamp_min(0.0).mean().sqrt())
+
+
+def mode_masses(manifold, x: torch.Tensor, modes: torch.Tensor, radius: float,
+                 weights: torch.Tensor | None = None) -> list[float]:
+    """Mass of the points nearest to each mode and within ``radius`` of it (geodesic distance)."""
+    x = x.double()
+    d = torch.stack([manifold.dist(x, modes[k].double().expand_as(x)) for k in range(modes.shape[0])], -1)
+    near, k = d.min(-1)
+    w = torch.full((x.shape[0],), 1.0 / x.shape[0], dtype=torch.float64) if weights is None else weights.double()
+    return [float((w * ((k == j) & (near < radius))).sum()) for j in range(modes.shape[0])]

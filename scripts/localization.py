@@ -32,13 +32,18 @@ def run_one(n: int, extra: list[str], root: Path) -> dict:
     run_dir = root / f"particles_{n}"
     cmd = [sys.executable, "-m", "otm", "filter", "model=se2_localization", f"filter.particles={n}", *extra,
            f"hydra.run.dir={run_dir}"]
-    t0 = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    wall = time.perf_counter() - t0
-    if proc.returncode != 0:
-        sys.stderr.write(proc.stderr[-3000:])
-        return {"particles": n, "error": proc.returncode}
-    m = json.loads((run_dir / "metrics.json").read_text())
+    metrics = run_dir / "metrics.json"
+    if metrics.is_file() and json.loads(metrics.read_text()).get("status") == "finished":
+        m = json.loads(metrics.read_text())           # --out of an earlier call: its finished runs stay
+        wall = m["wall_time_s"]
+    else:
+        t0 = time.perf_counter()
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        wall = time.perf_counter() - t0
+        if proc.returncode != 0:
+            sys.stderr.write(proc.stderr[-3000:])
+            return {"particles": n, "error": proc.returncode}
+        m = json.loads(metrics.read_text())
     (setup,) = m["setups"].values()
     row = {"particles": n, "run_dir": str(run_dir), "wall_s": wall, "rmse": setup["rmse"],
            "filter_s": m.get("filter_time_s", {}), "simulations": m["simulations"]}
@@ -71,7 +76,8 @@ def verdicts(rows: list[dict]) -> list[str]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--particles", type=int, nargs="+", default=[100, 1000])
-    ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--out", type=Path, default=None,
+                    help="the output folder (an earlier call's: its finished runs are read, not rerun)")
     ap.add_argument("--docs", type=Path, default=None, help="also write the table as a dated page there")
     ap.add_argument("overrides", nargs="*", help="extra otm filter overrides, after --")
     a = ap.parse_args()

@@ -33,7 +33,7 @@ from otm.filtering.ot_filter import quiet as _quiet
 from otm.filtering.sequential import run_filters
 from otm.filtering.sir import sir_update
 from otm.manifolds import build_manifold
-from otm.metrics import energy_distance, noise_floor
+from otm.metrics import energy_distance, mode_masses, noise_floor
 from otm.networks import build_networks
 from otm.resources import check_memory
 from otm.rundir import HISTORY, RunDir
@@ -180,16 +180,6 @@ def _native(x: torch.Tensor) -> np.ndarray:
     return x.detach().cpu().numpy()
 
 
-def _mode_masses(manifold, x: torch.Tensor, modes: torch.Tensor, radius: float,
-                 weights: torch.Tensor | None = None) -> list[float]:
-    """Mass of the points nearest to each mode and within ``radius`` of it (geodesic distance)."""
-    x = x.double()
-    d = torch.stack([manifold.dist(x, modes[k].double().expand_as(x)) for k in range(modes.shape[0])], -1)
-    near, k = d.min(-1)
-    w = torch.full((x.shape[0],), 1.0 / x.shape[0], dtype=torch.float64) if weights is None else weights.double()
-    return [float((w * ((k == j) & (near < radius))).sum()) for j in range(modes.shape[0])]
-
-
 class _StopFlag:
     """Turns SIGINT/SIGTERM into a flag checked between filter steps (the trainer has its own)."""
 
@@ -331,8 +321,8 @@ def run_static(exp: FilterExperiment, run: RunDir, resume: bool = False) -> dict
         numbers["consistent_states"] = modes.tolist()
         r = cfg.eval.mode_radius
         numbers["mode_radius"] = r
-        numbers["mode_mass"] = {"ot": _mode_masses(m, ot, modes, r), "sir": _mode_masses(m, sir, modes, r),
-                                "exact": _mode_masses(m, exact, modes, r, exact_w)}
+        numbers["mode_mass"] = {"ot": mode_masses(m, ot, modes, r), "sir": mode_masses(m, sir, modes, r),
+                                "exact": mode_masses(m, exact, modes, r, exact_w)}
     for key, pts in (("ot", ot), ("sir", sir)):
         numbers.update({f"{key}_{name}": v for name, v in model.summary(pts).items()})
     numbers.update({"train_wall_time_s": trainer.train_seconds, "iterations": trainer.iteration,
