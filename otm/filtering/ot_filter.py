@@ -141,4 +141,4 @@ class OTFilter(ParticleFilter):
 
     @property
     def diagnostics(self):
-        return {"train_seconds": self.train_seconds, "updates": self.updates}
+        return {"updates": self.updates}

@@ -455,6 +455,7 @@ def run_dynamic(exp: FilterExperiment, run: RunDir, resume: bool = False) -> dic
     meta = {**exp.meta(), "seed": exp.seed, "model_config": asdict(mc), "filter": schedule,
             "optimizer": asdict(cfg.optimizer)}
     done: dict = {name: {} for name in setups}   # setup -> {sim index (str): results}
+    diagnostics: dict = {}                       # setup -> what the filters gathered (SIR's ESS, ...)
     if resume:
         state = load_checkpoint(ckpt)
         check_compatible(state.get("meta", {}), meta, ckpt)
@@ -463,13 +464,15 @@ def run_dynamic(exp: FilterExperiment, run: RunDir, resume: bool = False) -> dic
         for name, sims in state["dynamic"].items():
             if name in done and state.get("u_assumed", {}).get(name) == setups[name]:
                 done[name] = {k: v for k, v in sims.items() if int(k) < f.simulations}
+                if name in state.get("diagnostics", {}) and len(done[name]) == len(sims):
+                    diagnostics[name] = state["diagnostics"][name]
         log.info("resumed from %s: %s simulations done", ckpt, {k: len(v) for k, v in done.items()})
 
     def save():
-        save_checkpoint(ckpt, {"meta": meta, "u_assumed": setups, "dynamic": done})
+        save_checkpoint(ckpt, {"meta": meta, "u_assumed": setups, "dynamic": done, "diagnostics": diagnostics})
 
     t0 = time.perf_counter()
-    wall, filter_time, diagnostics = {}, {}, {}
+    wall, filter_time = {}, {}
     with _catch_signals() as stop:
         for j, (name, u) in enumerate(setups.items()):
             todo = [sim for sim in range(f.simulations) if str(sim) not in done[name]]
