@@ -14,7 +14,7 @@ import sys
 import time
 from pathlib import Path
 
-from seed_tables import cell, run_jobs, tabulate, write_docs_page, write_table
+from seed_tables import cell, parse_script_args, run_jobs, tabulate, write_docs_page, write_table
 
 CASES = {
     "S1 Gaussians (1)": ["manifold=s1"],
@@ -54,14 +54,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES), metavar="CASE")
-    ap.add_argument("--jobs", type=int, default=2)
-    ap.add_argument("--out", type=Path, default=None)
-    ap.add_argument("--docs", type=Path, default=None, help="also write the table as a dated page there")
-    ap.add_argument("overrides", nargs="*", help="extra otm train overrides, after --")
-    a = ap.parse_args()
-    t0 = time.perf_counter()
-    root = a.out or Path("outputs/accuracy") / time.strftime("%Y-%m-%d_%H-%M-%S")
-    root.mkdir(parents=True, exist_ok=True)
+    a, root, t0 = parse_script_args(ap, "train", "outputs/accuracy")
     jobs = [(c, s) for c in a.cases for s in a.seeds]
     results = run_jobs(lambda c, s: run_one(c, s, a.overrides, root), jobs, a.jobs)
     header = ["case", "command", "ED fwd / floor", "ED bwd / floor", "cost fwd / exact", "cost bwd / exact",

@@ -17,7 +17,7 @@ import sys
 import time
 from pathlib import Path
 
-from seed_tables import run_jobs, write_docs_page
+from seed_tables import parse_script_args, run_jobs, write_docs_page
 
 BARS = {"median": 1.10, "max": 1.30}
 DOCS_TITLE = "The S1 dynamic filter over seeds"
@@ -46,14 +46,7 @@ def run_one(seed: int, extra: list[str], root: Path) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seeds", type=int, nargs="+", default=list(range(10)))
-    ap.add_argument("--jobs", type=int, default=2)
-    ap.add_argument("--out", type=Path, default=None)
-    ap.add_argument("--docs", type=Path, default=None, help="also write the table as a dated page there")
-    ap.add_argument("overrides", nargs="*", help="extra otm filter overrides, after --")
-    a = ap.parse_args()
-    t0 = time.perf_counter()
-    root = a.out or Path("outputs/filter-seeds") / time.strftime("%Y-%m-%d_%H-%M-%S")
-    root.mkdir(parents=True, exist_ok=True)
+    a, root, t0 = parse_script_args(ap, "filter", "outputs/filter-seeds")
     rows = [r for r in run_jobs(lambda _, s: run_one(s, a.overrides, root), [("", s) for s in a.seeds], a.jobs)]
     ok = [r for r in rows if "error" not in r]
     setups = list(ok[0]["setups"]) if ok else []

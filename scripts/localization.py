@@ -17,7 +17,7 @@ import sys
 import time
 from pathlib import Path
 
-from seed_tables import write_docs_page
+from seed_tables import parse_script_args, write_docs_page
 
 DOCS_TITLE = "SE(2) localization: the UKF-M benchmark"
 DOCS_INTRO = ("Barrau & Bonnabel (2017), Sec. IV, as UKF-M's `benchmarks/localization.py` sets it up: a 40 s "
@@ -76,14 +76,8 @@ def verdicts(rows: list[dict]) -> list[str]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--particles", type=int, nargs="+", default=[100, 1000])
-    ap.add_argument("--out", type=Path, default=None,
-                    help="the output folder (an earlier call's: its finished runs are read, not rerun)")
-    ap.add_argument("--docs", type=Path, default=None, help="also write the table as a dated page there")
-    ap.add_argument("overrides", nargs="*", help="extra otm filter overrides, after --")
-    a = ap.parse_args()
-    t0 = time.perf_counter()
-    root = a.out or Path("outputs/localization") / time.strftime("%Y-%m-%d_%H-%M-%S")
-    root.mkdir(parents=True, exist_ok=True)
+    # --out of an earlier call: its finished runs are read, not rerun
+    a, root, t0 = parse_script_args(ap, "filter", "outputs/localization", jobs=False)
     rows = [run_one(n, a.overrides, root) for n in a.particles]
     lines = ["| particles N | filter | heading RMSE (deg) | position RMSE (m) | filter time (s) | run wall (s) |",
              "|---|---|---|---|---|---|"]

@@ -70,3 +70,22 @@ def write_docs_page(path: Path, title: str, intro: str, table_md: str, command: 
             f"Written by `{command}` on {time.strftime('%Y-%m-%d %H:%M')}, commit {commit}{dirty}, "
             f"{os.cpu_count()} CPU cores, {wall_s / 60:.1f} min wall.", "", table_md]
     path.write_text("\n".join(page))
+
+
+def parse_script_args(ap, command: str, outputs: str, jobs: bool = True):
+    """The options every table script shares (--jobs, --out, --docs, overrides after --), parsed.
+
+    Returns (args, the output folder (made), the start time for the page's wall time).
+    """
+    from pathlib import Path as _Path
+
+    if jobs:
+        ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--out", type=_Path, default=None,
+                    help="the output folder (default outputs/<table>/<timestamp>)")
+    ap.add_argument("--docs", type=_Path, default=None, help="also write the table as a dated page there")
+    ap.add_argument("overrides", nargs="*", help=f"extra otm {command} overrides, after --")
+    a = ap.parse_args()
+    root = a.out or _Path(outputs) / time.strftime("%Y-%m-%d_%H-%M-%S")
+    root.mkdir(parents=True, exist_ok=True)
+    return a, root, time.perf_counter()

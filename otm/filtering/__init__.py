@@ -7,10 +7,13 @@
 - :mod:`otm.filtering.conditional`: the conditional map of eq. max-min-OT-FPF
 """
 
-from otm.filtering import localization, models  # noqa: F401  (registers the models)
+from otm.filtering import localization, models
 from otm.filtering.filters import FILTERS, make_filters
 from otm.filtering.model import MODELS, Simulation, StateSpaceModel, build_model, register_model
 from otm.filtering.sequential import FilterRun, ParticleFilter, SequentialFilter, run_filters
+
+#: the modules whose classes register themselves (@register_model) on import
+MODEL_MODULES = (models, localization)
 
 __all__ = ["FILTERS", "make_filters", "MODELS", "Simulation", "StateSpaceModel", "build_model", "register_model", "FilterRun",
            "ParticleFilter", "SequentialFilter", "run_filters"]

@@ -24,7 +24,6 @@ from dataclasses import asdict, replace
 
 import numpy as np
 import torch
-from tqdm.auto import tqdm
 
 from otm.filtering.conditional import ConditionalMap, joint_training_data
 from otm.filtering.filters import FILTERS
