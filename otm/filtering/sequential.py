@@ -155,5 +155,6 @@ def run_filters(model: StateSpaceModel, sim: Simulation, filters: dict[str, Sequ
             raise TrainingInterrupted(t, signum)
     return FilterRun(sq_errors={k: {e: torch.stack(v, 1) for e, v in errs.items()} for k, errs in sq.items()},
                      estimates={k: torch.stack(v, 1) for k, v in estimates.items()},
-                     snapshots={k: torch.stack(v) for k, v in snapshots.items()}, snapshot_ticks=snap,
+                     snapshots={k: torch.stack(v) if v else torch.empty(0) for k, v in snapshots.items()},
+                     snapshot_ticks=snap,
                      seconds=seconds, diagnostics={k: f.diagnostics for k, f in filters.items()})
