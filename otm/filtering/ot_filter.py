@@ -9,7 +9,6 @@ at the run's real measurement. Later updates warm-start from the previous networ
 from __future__ import annotations
 
 import logging
-import time
 from contextlib import contextmanager
 from dataclasses import replace
 
@@ -88,9 +87,7 @@ class OTFilter(ParticleFilter):
         super().__init__(particles)
         self.network, self.opt, self.schedule = network, optimizer, schedule
         self.seed, self.device, self.compile = int(seed), torch.device(device), bool(compile)
-        self.train_seconds = 0.0
         self.updates = 0
-        self.final_objective: list[float] = []
 
     def start(self, model, sim, generator, prior_generator=None):
         super().start(model, sim, generator, prior_generator)
@@ -101,7 +98,6 @@ class OTFilter(ParticleFilter):
         s, model = self.schedule, self.model
         runs = self.x.shape[0]
         fresh = self.phi is None or not s.warm_start
-        t0 = time.perf_counter()
         g = torch.Generator().manual_seed(int(torch.randint(2 ** 62, (), generator=self.generator)))
         if fresh:
             self.phi, self.field = build_networks(model.manifold, self.network,
@@ -133,10 +129,7 @@ class OTFilter(ParticleFilter):
                           device=dev, compile=self.compile)
         with quiet("otm.transport.trainer"):
             trainer.fit(data, progress=False)
-        if trainer.history.objective:
-            self.final_objective.append(float(trainer.history.objective[-1]))
         self.x = ConditionalMap.from_trainer(trainer).apply(self.x.to(dev), y.to(dev)).to(self.x.device)
-        self.train_seconds += time.perf_counter() - t0
         self.updates += 1
 
     @property

@@ -28,7 +28,6 @@ import torch
 from otm.filtering.conditional import ConditionalMap, joint_training_data
 from otm.filtering.filters import FILTERS
 from otm.filtering.model import Simulation, build_model
-from otm.filtering.ot_filter import quiet as _quiet
 from otm.filtering.sequential import run_filters
 from otm.filtering.sir import sir_update
 from otm.manifolds import build_manifold
@@ -136,6 +135,8 @@ class FilterExperiment:
         later = self.opt.iterations if f.warm_start else f.iterations_first
         total = f.iterations_first + (f.steps - 1) * later if settings.dynamic else self.opt.iterations
         self.compile = resolve_compile(settings.compile, total)
+        if settings.dynamic:
+            build_filters(self, f.filters, 0)   # a filter that cannot run this model: refused at start-up
         check_memory(self.memory_needs())
 
     def memory_needs(self) -> list[tuple[str, object, float]]:
@@ -385,9 +386,8 @@ def simulate(exp: FilterExperiment, u_assumed: float | None, sims: list[int], st
     tag = tuple(sims)
     filters = build_filters(exp, exp.cfg.filter.filters, _sub_seed(exp.seed, "networks", *tag))
     gens = {k: _generator(exp.seed, k, *tag) for k in filters}
-    with _quiet("otm.transport.trainer"):
-        out = run_filters(exp.model, seen, filters, gens, prior_seed=_sub_seed(exp.seed, "particles", *tag),
-                          stop=None if stop is None else (lambda: stop.signum), desc=desc or "filter")
+    out = run_filters(exp.model, seen, filters, gens, prior_seed=_sub_seed(exp.seed, "particles", *tag),
+                      stop=None if stop is None else (lambda: stop.signum), desc=desc or "filter")
     results = []
     for i in range(len(sims)):
         res = {"truth": sim.truth[i], "inputs": None if seen.inputs is None else seen.inputs[i],
