@@ -101,6 +101,21 @@ def energy_distance(manifold, x: torch.Tensor, y: torch.Tensor, chunk: int = 204
     return max(value, 0.0)  # it is >= 0 exactly; only round-off goes below
 
 
+def energy_distances(x: torch.Tensor, y: torch.Tensor, runs_per_chunk: int = 8) -> torch.Tensor:
+    """V-statistic energy distances between feature vectors x (K, n, D) and y (K, m, D), run by run: (K,).
+
+    For stacked runs (a filter's), on features already in R^D; tiled over the runs, float64.
+    """
+    out = []
+    for i in range(0, x.shape[0], runs_per_chunk):
+        a, b = x[i:i + runs_per_chunk].double(), y[i:i + runs_per_chunk].double()
+        sab = torch.cdist(a, b).mean((-1, -2))
+        saa = torch.cdist(a, a).mean((-1, -2))
+        sbb = torch.cdist(b, b).mean((-1, -2))
+        out.append((2.0 * sab - saa - sbb).clamp_min(0.0))
+    return torch.cat(out)
+
+
 def noise_floor(manifold, sample: Callable[[int], torch.Tensor], n: int, repeats: int = 5) -> float:
     """Expected energy distance between two independent size-n draws of ``sample``.
 

@@ -9,7 +9,8 @@ import pytest
 import torch
 
 from otm.filtering.iekf import InvariantEKF
-from otm.filtering.localization import SE2Localization, se2_compose, se2_exp, se2_v
+from otm.filtering.localization import SE2Localization, se2_exp
+from otm.manifolds.se2 import compose as se2_compose, se2_v
 from otm.filtering.model import MODELS, StateSpaceModel
 from otm.filtering.sequential import run_filters
 from otm.filtering.sir import SIRFilter

@@ -21,40 +21,13 @@ import torch
 
 from otm.filtering.model import Simulation, StateSpaceModel, register_model
 from otm.manifolds import SE2
+from otm.manifolds.se2 import compose, group_exp, rotation
 from otm.manifolds.circle import TWO_PI, angle_diff, wrap_angle
 
 
-def _rot(theta: torch.Tensor) -> torch.Tensor:
-    """Rotation matrices R(theta), (..., 2, 2)."""
-    c, s = torch.cos(theta), torch.sin(theta)
-    return torch.stack([torch.stack([c, -s], -1), torch.stack([s, c], -1)], -2)
-
-
-def se2_v(a: torch.Tensor) -> torch.Tensor:
-    """V(a) = [[sin a / a, -(1 - cos a) / a], [(1 - cos a) / a, sin a / a]], (..., 2, 2).
-
-    The translation part of exp_SE2; a Taylor series below |a| = 1e-4 avoids 0 / 0, and
-    1 - cos a = 2 sin^2(a / 2) avoids the cancellation of small angles.
-    """
-    small = a.abs() < 1e-4
-    safe = torch.where(small, torch.ones_like(a), a)
-    a2 = a * a
-    s = torch.where(small, 1.0 - a2 / 6.0 + a2 * a2 / 120.0, torch.sin(safe) / safe)
-    c = torch.where(small, a / 2.0 - a * a2 / 24.0, 2.0 * torch.sin(0.5 * safe) ** 2 / safe)
-    return torch.stack([torch.stack([s, -c], -1), torch.stack([c, s], -1)], -2)
-
-
 def se2_exp(xi: torch.Tensor) -> torch.Tensor:
-    """The SE(2) group exponential of xi = (xi_theta, xi_x, xi_y) as a pose (x, y, theta), (..., 3)."""
-    a = xi[..., 0]
-    t = (se2_v(a) @ xi[..., 1:, None]).squeeze(-1)
-    return torch.cat([t, wrap_angle(a)[..., None]], -1)
-
-
-def se2_compose(x: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-    """The group product x * z of poses (x, y, theta): (p_x + R(theta_x) p_z, theta_x + theta_z)."""
-    p = x[..., :2] + (_rot(x[..., 2]) @ z[..., :2, None]).squeeze(-1)
-    return torch.cat([p, wrap_angle(x[..., 2:] + z[..., 2:])], -1)
+    """The SE(2) group exponential of xi = (xi_theta, xi_x, xi_y) (UKF-M's ordering) as a pose (x, y, theta)."""
+    return group_exp(torch.cat([xi[..., 1:], xi[..., :1]], -1))
 
 
 #: the constructor's keywords (also the keys of ``model.params``)
@@ -148,7 +121,7 @@ class SE2Localization(StateSpaceModel):
     def move(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """One noise-free tick for poses x (..., 3) and inputs u broadcasting against them."""
         u = u.to(x.dtype)
-        p = x[..., :2] + self.dt * (_rot(x[..., 2]) @ u[..., :2, None]).squeeze(-1)
+        p = x[..., :2] + self.dt * (rotation(x[..., 2]) @ u[..., :2, None]).squeeze(-1)
         th = wrap_angle(x[..., 2:] + self.dt * u[..., 2:])
         return torch.cat([p, th], -1)
 
@@ -172,7 +145,7 @@ class SE2Localization(StateSpaceModel):
         # Closed form of the noise-free recursion: headings are a cumulative sum, and every
         # position step uses the heading before the turn.
         th = torch.cat([torch.zeros(k, 1, dtype=torch.float64), torch.cumsum(u_true[..., 2] * dt, 1)], 1)
-        step = dt * (_rot(th[:, :-1]) @ u_true[..., :2, None]).squeeze(-1)
+        step = dt * (rotation(th[:, :-1]) @ u_true[..., :2, None]).squeeze(-1)
         p = torch.cat([torch.zeros(k, 1, 2, dtype=torch.float64), torch.cumsum(step, 1)], 1)
         truth = torch.cat([p, wrap_angle(th)[..., None]], -1)
 
@@ -227,7 +200,7 @@ class SE2Localization(StateSpaceModel):
         """(h(mean) (K, 2), H (K, 2, 3)) with H = R(theta) [0 I_2]."""
         k = mean.shape[0]
         hmat = torch.zeros(k, 2, 3, dtype=torch.float64)
-        hmat[:, :, 1:] = _rot(mean[:, 2])
+        hmat[:, :, 1:] = rotation(mean[:, 2])
         return self.h(mean), hmat
 
     def iekf_R(self) -> torch.Tensor:
@@ -236,7 +209,7 @@ class SE2Localization(StateSpaceModel):
 
     def iekf_retract(self, mean: torch.Tensor, xi: torch.Tensor) -> torch.Tensor:
         """The left retraction mean * exp_SE2(xi), (K, 3)."""
-        return se2_compose(mean, se2_exp(xi))
+        return compose(mean, se2_exp(xi))
 
     def __repr__(self) -> str:
         return (f"SE2Localization(duration={self.duration}, odo_hz={self.odo_hz}, gps_hz={self.gps_hz}, "

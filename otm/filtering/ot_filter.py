@@ -16,6 +16,7 @@ import torch
 
 from otm.filtering.conditional import ConditionalMap
 from otm.filtering.sequential import ParticleFilter
+from otm.metrics import energy_distances
 from otm.networks import build_networks
 from otm.transport.trainer import Trainer, TrainData
 
@@ -43,15 +44,15 @@ def _sqrtm(m: torch.Tensor, inverse: bool = False) -> torch.Tensor:
 
 
 def gaussian_conditional_map(manifold, x: torch.Tensor, y: torch.Tensor):
-    """The OT map of the Gaussian fit to joint pairs (x, y): per run (base, A, B, y_bar, c).
+    """The OT map of the Gaussian fit to joint pairs (x, y): per run (base, A, B, y_bar, c, v_bar, P).
 
-    In tangent coordinates v = log_base(x) at each run's mean point: the prior N(v_bar, P) goes to the
+    In the manifold's chart v = chart_log_base(x) at each run's mean point: the prior N(v_bar, P) goes to the
     Gaussian posterior N(v_bar + B (y - y_bar), P_y), B = C_vy C_yy^-1, P_y = P - B C_yv, by the
     Brenier map v -> A v + B (y - y_bar) + c with A = P^-1/2 (P^1/2 P_y P^1/2)^1/2 P^-1/2 and
     c = (I - A) v_bar. x (K, N, *point), y (K, N, m), float64 inside.
     """
     base = manifold.mean(x)
-    v = manifold.log(base.unsqueeze(1).expand_as(x), x).double()
+    v = manifold.chart_log(base.unsqueeze(1).expand_as(x), x).double()
     yd = y.double()
     n, d = v.shape[1], v.shape[-1]
     vm, ym = v.mean(1), yd.mean(1)
@@ -68,7 +69,7 @@ def gaussian_conditional_map(manifold, x: torch.Tensor, y: torch.Tensor):
     half, ihalf = _sqrtm(p), _sqrtm(p, inverse=True)
     a = ihalf @ _sqrtm(half @ p_y @ half) @ ihalf
     c = ((eye - a) @ vm[..., None]).squeeze(-1)
-    return base, a, gain, ym, c
+    return base, a, gain, ym, c, vm, p
 
 
 class OTFilter(ParticleFilter):
@@ -87,12 +88,12 @@ class OTFilter(ParticleFilter):
         super().__init__(particles)
         self.network, self.opt, self.schedule = network, optimizer, schedule
         self.seed, self.device, self.compile = int(seed), torch.device(device), bool(compile)
-        self.updates = 0
+        self.updates = self.dropped = self.checked = 0
 
     def start(self, model, sim, generator, prior_generator=None):
         super().start(model, sim, generator, prior_generator)
         self.phi = self.field = None
-        self.updates = 0
+        self.updates = self.dropped = self.checked = 0
 
     def update(self, y):
         s, model = self.schedule, self.model
@@ -109,8 +110,9 @@ class OTFilter(ParticleFilter):
         x = self.x.repeat_interleave(s.obs_per_particle, dim=1)
         yy = model.observe(x, g)
         if s.gaussian_part:
-            self.field.set_affine_part(*gaussian_conditional_map(model.manifold, x.to(self.device),
-                                                                 yy.to(self.device)))
+            gauss = gaussian_conditional_map(model.manifold, x.to(self.device), yy.to(self.device))
+            for net in (self.phi, self.field):
+                net.set_affine_part(*gauss)
         if fresh or s.recentre:
             for net in (self.phi, self.field):
                 net.standardise_condition(yy.to(self.device))
@@ -129,9 +131,48 @@ class OTFilter(ParticleFilter):
                           device=dev, compile=self.compile)
         with quiet("otm.transport.trainer"):
             trainer.fit(data, progress=False)
+        if s.gaussian_part:
+            self.check_correction(trainer, g)
         self.x = ConditionalMap.from_trainer(trainer).apply(self.x.to(dev), y.to(dev)).to(self.x.device)
         self.updates += 1
 
+    def check_correction(self, trainer, generator) -> None:
+        """Keep each run's learned correction only where it beats the Gaussian map alone on held-out pairs.
+
+        Fresh pairs: joint (x, y) and independent (x, y~) with y~ permuted; the energy distance between
+        the pushed independent pairs (T(x, y~), y~) and the joint pairs, on standardised
+        [embed(x), y], for the map with and without the network. A run whose network does worse
+        (an unconverged or diverged max-min game) gets its correction zeroed, in phi too, so the next
+        update warm-starts that run from the Gaussian saddle point.
+        """
+        model, m, dev = self.model, self.model.manifold, self.device
+        x = self.x
+        y_joint = model.observe(x, generator)
+        perm = torch.argsort(torch.rand(x.shape[:2], generator=generator), dim=1)
+        y_ind = torch.gather(model.observe(x, generator), 1, perm.unsqueeze(-1).expand_as(y_joint))
+        x, y_joint, y_ind = x.to(dev), y_joint.to(dev), y_ind.to(dev)
+        _, field = trainer.eval_networks
+        with torch.no_grad():
+            pushed = m.exp(x, -field(x, y_ind))
+            gauss = m.exp(x, -field.gaussian_field(x, y_ind))
+            target = torch.cat([m.embed(x), y_joint], -1)
+            shift, scale = target.mean(1, keepdim=True), target.std(1, keepdim=True).clamp_min(1e-12)
+
+            def features(z):
+                return (torch.cat([m.embed(z), y_ind], -1) - shift) / scale
+
+            target = (target - shift) / scale
+            worse = energy_distances(features(pushed), target) > energy_distances(features(gauss), target)
+        if bool(worse.any()):
+            for net in {*trainer.eval_networks, self.phi, self.field}:
+                net.drop_correction(worse)
+        self.dropped += int(worse.sum())
+        self.checked += int(worse.numel())
+
     @property
     def diagnostics(self):
-        return {"updates": self.updates}
+        out = {"updates": self.updates}
+        if self.checked:
+            # the share of (update, run) pairs whose learned correction lost to the Gaussian map
+            out["gaussian_kept"] = self.dropped / self.checked
+        return out

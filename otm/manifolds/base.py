@@ -123,6 +123,16 @@ class Manifold(ABC):
         zk = z.unsqueeze(0).expand(k, *z.shape)
         return self.exp(zk, t.reshape(k, *([1] * v.dim())).to(v) * v.unsqueeze(0))
 
+    def chart_log(self, base: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """Coordinates of z in the chart at ``base`` where a filter fits its Gaussian step; default the
+        Riemannian normal chart log_base(z). A Lie group whose metric is not bi-invariant uses its
+        group chart instead (SE(2)), where errors driven by body-frame inputs stay close to Gaussian."""
+        return self.log(base, z)
+
+    def chart_exp(self, base: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+        """The point with coordinates v in the chart at ``base``: the inverse of :meth:`chart_log`."""
+        return self.exp(base, v)
+
     def wrap(self, z: torch.Tensor) -> torch.Tensor:
         """Canonical representative of a point (angles into [0, 2pi), etc.)."""
         return z

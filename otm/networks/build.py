@@ -16,11 +16,12 @@ def build_networks(manifold: Manifold, net: NetworkSettings, seed: int, device, 
 
     ``cond_dim`` > 0: conditional networks reading an observation y in R^cond_dim next to the point;
     ``standardise_state``: networks that standardise the embedded point (a filter's re-centring);
-    ``affine_part``: U with a Gaussian (affine) part a filter fits at each update.
+    ``affine_part``: phi and U with the parts of a Gaussian (affine) map a filter fits at each update.
     """
     torch.manual_seed(seed)
     kw = net.body_kwargs()
-    phi = Potential(manifold, cond_dim=cond_dim, runs=runs, standardise_state=standardise_state, **kw).to(device)
+    phi = Potential(manifold, cond_dim=cond_dim, runs=runs, standardise_state=standardise_state,
+                    affine_part=affine_part, **kw).to(device)
     field = VectorField(manifold, cond_dim=cond_dim, runs=runs, standardise_state=standardise_state,
                         affine_part=affine_part, **kw).to(device)
     return phi, field

@@ -13,16 +13,38 @@ from otm.manifolds import Manifold
 from otm.networks.mlp import ResidualMLP
 
 
+def _mv(mat: torch.Tensor, vec: torch.Tensor) -> torch.Tensor:
+    """Batched matrix-vector product mat @ vec over the leading dims."""
+    return (mat @ vec.unsqueeze(-1)).squeeze(-1)
+
+
 class _ManifoldNet(nn.Module):
     def __init__(self, manifold: Manifold, out_dim: int, cond_dim: int = 0, width: int = 32,
                  blocks: int = 2, activation: str = "celu", zero_init: bool = False,
-                 input_gain: float = 1.0, runs: int = 1, standardise_state: bool = False):
+                 input_gain: float = 1.0, runs: int = 1, standardise_state: bool = False,
+                 affine_part: bool = False):
         super().__init__()
         self.manifold = manifold
         self.cond_dim = int(cond_dim)
         self.standardises_state = bool(standardise_state)
-        self.body = ResidualMLP(manifold.embed_dim + self.cond_dim, out_dim, width, blocks, activation,
-                                zero_init, input_gain, runs)
+        # a Gaussian OT map (affine in the manifold's chart at a base point) that a filter fits in
+        # closed form at each update: phi and U each carry their part of it, and the networks, which
+        # then read the whitened chart coordinates and start at 0, learn what it misses
+        self.has_affine_part = bool(affine_part) and self.cond_dim > 0
+        point_dim = manifold.tangent_dim if self.has_affine_part else manifold.embed_dim
+        self.body = ResidualMLP(point_dim + self.cond_dim, out_dim, width, blocks, activation,
+                                zero_init or self.has_affine_part, input_gain, runs)
+        if self.has_affine_part:
+            d, k = manifold.tangent_dim, int(runs)
+            eye = torch.eye(d).expand(k, d, d)
+            self.register_buffer("aff_base", manifold.origin().expand(k, *manifold.point_shape).clone())
+            for name in ("aff_a", "aff_a_inv", "aff_sqrt", "aff_isqrt"):
+                self.register_buffer(name, eye.clone())
+            self.register_buffer("aff_b", torch.zeros(k, d, self.cond_dim))
+            self.register_buffer("aff_ybar", torch.zeros(k, self.cond_dim))
+            self.register_buffer("aff_c", torch.zeros(k, d))
+            self.register_buffer("aff_mean", torch.zeros(k, d))
+            self.register_buffer("aff_scale", torch.ones(k))
         # observations enter standardised, (y - shift) / scale, so the network sees them on
         # the scale of the embedding whatever the sensor's units; buffers travel in checkpoints
         if self.cond_dim:
@@ -69,6 +91,50 @@ class _ManifoldNet(nn.Module):
         spread = torch.where(spread > 1e-6, spread, spread.max(-1, keepdim=True).values.clamp_min(1e-6))
         self.out_scale.copy_(self.output_scale(spread))
 
+    @torch.no_grad()
+    def set_affine_part(self, base, a, b, ybar, c, mean, cov) -> None:
+        """The Gaussian map v -> A v + B (y - y_bar) + c in the chart at ``base``, v = chart_log_base(z),
+        of particles whose chart coordinates have ``mean`` and ``cov``: base (runs, *point), A and cov
+        (runs, d, d) symmetric positive definite, B (runs, d, m), y_bar (runs, m), c and mean (runs, d)."""
+        for buf, v in ((self.aff_base, base), (self.aff_a, a), (self.aff_b, b), (self.aff_ybar, ybar),
+                       (self.aff_c, c), (self.aff_mean, mean)):
+            buf.copy_(v.reshape(buf.shape).to(buf))
+        self.aff_a_inv.copy_(torch.linalg.inv(self.aff_a.double()).to(self.aff_a_inv))
+        lam, q = torch.linalg.eigh(cov.reshape(self.aff_sqrt.shape).double())
+        lam = lam.clamp_min(1e-12 * lam.amax(-1, keepdim=True).clamp_min(1e-300))
+        for buf, r in ((self.aff_sqrt, lam.sqrt()), (self.aff_isqrt, lam.rsqrt())):
+            buf.copy_(((q * r.unsqueeze(-2)) @ q.transpose(-1, -2)).to(buf))
+        self.aff_scale.copy_(lam.mean(-1).to(self.aff_scale))
+
+    @torch.no_grad()
+    def drop_correction(self, runs: torch.Tensor) -> None:
+        """Zero the output layer of the stacked runs selected by the bool mask ``runs``: their network
+        adds nothing, and those runs' map is the Gaussian part alone."""
+        self.body.weights[-1][runs] = 0.0
+        self.body.biases[-1][runs] = 0.0
+
+    def chart_terms(self, z: torch.Tensor, y: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The Gaussian part at points z and observations y, broadcast to z's leading dims: the base,
+        v = chart_log_base(z), the whitened coordinates, A, A^-1, cov^1/2, s = B (y - y_bar) + c and the
+        potential's scale (the mean eigenvalue of cov)."""
+        m = self.manifold
+        lead = z.shape[:z.dim() - len(m.point_shape)]
+        vecs = {"base": self.aff_base, "ybar": self.aff_ybar, "c": self.aff_c, "mean": self.aff_mean,
+                "scale": self.aff_scale}
+        mats = {"a": self.aff_a, "a_inv": self.aff_a_inv, "sqrt": self.aff_sqrt, "isqrt": self.aff_isqrt,
+                "b": self.aff_b}
+        if len(lead) == 2:
+            t = {k: v[:, None] for k, v in {**vecs, **mats}.items()}
+        else:
+            t = {k: v[0] for k, v in {**vecs, **mats}.items()}
+        t["base"] = t["base"].expand_as(z)
+        v = m.chart_log(t["base"], z)
+        dy = y.reshape(*lead, self.cond_dim).to(v) - t["ybar"]
+        t["v"] = v
+        t["white"] = _mv(t["isqrt"], v - t["mean"])
+        t["s"] = _mv(t["b"], dy) + t["c"]
+        return t
+
     def output_scale(self, spread: torch.Tensor) -> torch.Tensor:
         """(runs, out_dim) output factors from the particles' tangent spread (runs, tangent_dim)."""
         raise NotImplementedError
@@ -80,10 +146,14 @@ class _ManifoldNet(nn.Module):
         scale = self.out_scale if out.dim() == 2 else self.out_scale[:, None]
         return out * scale
 
-    def features(self, z: torch.Tensor, y: torch.Tensor | None) -> torch.Tensor:
-        """[embed(z), (y - shift) / scale] with leading dims (B,) or (runs, B)."""
-        x = self.manifold.embed(z)
-        if self.standardises_state:
+    def features(self, z: torch.Tensor, y: torch.Tensor | None, point: torch.Tensor | None = None) -> torch.Tensor:
+        """[embed(z), (y - shift) / scale] with leading dims (B,) or (runs, B); ``point`` replaces the
+        (standardised) embedding (the whitened chart coordinates of the Gaussian part)."""
+        if point is not None:
+            x = point
+        else:
+            x = self.manifold.embed(z)
+        if point is None and self.standardises_state:
             lead = x.shape[:-1]
             shift, scale = self.state_shift, self.state_scale
             if len(lead) == 2:
@@ -112,52 +182,44 @@ class Potential(_ManifoldNet):
         return spread.square().mean(-1, keepdim=True)
 
     def forward(self, z, y=None):
-        return self.scaled(self.body(self.features(z, y))).squeeze(-1)
+        if not self.has_affine_part:
+            return self.scaled(self.body(self.features(z, y))).squeeze(-1)
+        t = self.chart_terms(z, y)
+        v, av = t["v"], _mv(t["a_inv"], t["v"])
+        # the Gaussian map's potential on the target side: its stationarity condition
+        # v - grad phi = A^-1 (v - s) inverts v -> A v + s
+        gaussian = 0.5 * (v * (v - av)).sum(-1) + (av * t["s"]).sum(-1)
+        return gaussian + t["scale"] * self.body(self.features(z, y, t["white"])).squeeze(-1)
 
 
 class VectorField(_ManifoldNet):
     """Tangent field U(z[, y]) in Lie-algebra coordinates (R^tangent_dim).
 
-    With ``affine_part`` (conditional fields only) U = U_lin + the network, where
-    U_lin(z, y) = v - (A v + B (y - y_bar) + c), v = log_base(z): the map z -> exp_base(A v + B (y - y_bar) + c)
-    that :meth:`set_affine_part` fits (a filter's Gaussian OT map of each update), so the network
-    learns what the Gaussian map misses.
+    With ``affine_part`` (conditional fields only) the map is z -> chart_exp_base(A v + B (y - y_bar) + c
+    + cov^1/2 net(cov^-1/2 (v - mean), y)), v = chart_log_base(z): the Gaussian OT map that
+    :meth:`set_affine_part` fits (a filter's, at each update) and the network's correction to it.
     """
 
-    def __init__(self, manifold: Manifold, cond_dim: int = 0, affine_part: bool = False, **kw):
+    def __init__(self, manifold: Manifold, cond_dim: int = 0, **kw):
         super().__init__(manifold, manifold.tangent_dim, cond_dim, **kw)
-        self.has_affine_part = bool(affine_part) and self.cond_dim > 0
-        if self.has_affine_part:
-            d = manifold.tangent_dim
-            self.register_buffer("aff_base", manifold.origin().expand(self.runs, *manifold.point_shape).clone())
-            self.register_buffer("aff_a", torch.eye(d).expand(self.runs, d, d).clone())
-            self.register_buffer("aff_b", torch.zeros(self.runs, d, self.cond_dim))
-            self.register_buffer("aff_ybar", torch.zeros(self.runs, self.cond_dim))
-            self.register_buffer("aff_c", torch.zeros(self.runs, d))
-
-    @torch.no_grad()
-    def set_affine_part(self, base, a, b, ybar, c) -> None:
-        """The Gaussian part: base (runs, *point), A (runs, d, d), B (runs, d, m), y_bar (runs, m), c (runs, d)."""
-        for buf, v in ((self.aff_base, base), (self.aff_a, a), (self.aff_b, b), (self.aff_ybar, ybar),
-                       (self.aff_c, c)):
-            buf.copy_(v.reshape(buf.shape).to(buf))
-
-    def affine_part(self, z: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-        m = self.manifold
-        lead = z.shape[:z.dim() - len(m.point_shape)]
-        base, a, b, ybar, c = self.aff_base, self.aff_a, self.aff_b, self.aff_ybar, self.aff_c
-        if len(lead) == 2:
-            base, ybar, c = base[:, None], ybar[:, None], c[:, None]
-        else:
-            a, b = a[0], b[0]
-        v = m.log(base.expand_as(z), z)
-        dy = y.reshape(*lead, self.cond_dim).to(v) - ybar
-        w = v @ a.transpose(-1, -2) + dy @ b.transpose(-1, -2) + c
-        return v - w
 
     def output_scale(self, spread):
         return spread
 
     def forward(self, z, y=None):
-        out = self.scaled(self.body(self.features(z, y)))
-        return out + self.affine_part(z, y) if self.has_affine_part else out
+        if not self.has_affine_part:
+            return self.scaled(self.body(self.features(z, y)))
+        return self._affine_field(z, y, correction=True)
+
+    def gaussian_field(self, z, y):
+        """U of the Gaussian part alone (the network's correction left out)."""
+        return self._affine_field(z, y, correction=False)
+
+    def _affine_field(self, z, y, correction: bool):
+        t = self.chart_terms(z, y)
+        # the Gaussian map plus the network's correction, in whitened units, in the chart
+        w = _mv(t["a"], t["v"]) + t["s"]
+        if correction:
+            w = w + _mv(t["sqrt"], self.body(self.features(z, y, t["white"])))
+        # the U that moves z exactly to chart_exp(base, w)
+        return -self.manifold.log(z, self.manifold.chart_exp(t["base"], w))
