@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
 .DEFAULT_GOAL := help
-.PHONY: help install train filter test test-fast bench accuracy filter-accuracy filter-seeds localization reproduce reproduce-quick config-reference clean
+.PHONY: help install train filter test test-fast bench accuracy filter-accuracy filter-seeds scaling-filter localization reproduce reproduce-quick config-reference clean
 
 help:  ## list the targets
 	@grep -E '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*## "}; {printf "  make %-16s %s\n", $$1, $$2}'
@@ -44,6 +44,9 @@ filter-accuracy: $(STAMP)  ## docs/filter-accuracy.md: S1 static x 5 observation
 
 filter-seeds: $(STAMP)  ## docs/filter-seeds.md: the S1 dynamic filter, OT / SIR over seeds 0-9 (both setups)
 	$(BIN)/python scripts/filter_seeds.py --docs docs/filter-seeds.md $(ARGS)
+
+scaling-filter: $(STAMP)  ## docs/scaling-filter.md: filtering on T^d, d = 1..16 and N = 100..3000, against the exact filter
+	$(BIN)/python scripts/scaling_filter.py --docs docs/scaling-filter.md $(ARGS)
 
 localization: $(STAMP)  ## docs/localization.md: the SE(2) localization benchmark, 100 runs, N = 100 and 1000
 	$(BIN)/python scripts/localization.py --docs docs/localization.md $(ARGS)

@@ -101,11 +101,14 @@ def energy_distance(manifold, x: torch.Tensor, y: torch.Tensor, chunk: int = 204
     return max(value, 0.0)  # it is >= 0 exactly; only round-off goes below
 
 
-def energy_distances(x: torch.Tensor, y: torch.Tensor, runs_per_chunk: int = 8) -> torch.Tensor:
+def energy_distances(x: torch.Tensor, y: torch.Tensor, runs_per_chunk: int | None = None) -> torch.Tensor:
     """V-statistic energy distances between feature vectors x (K, n, D) and y (K, m, D), run by run: (K,).
 
-    For stacked runs (a filter's), on features already in R^D; tiled over the runs, float64.
+    For stacked runs (a filter's), on features already in R^D; float64, a few runs at a time
+    (default: as many as keep each distance matrix under 2^24 entries).
     """
+    if runs_per_chunk is None:
+        runs_per_chunk = max(1, (1 << 24) // (max(x.shape[1], y.shape[1]) ** 2))
     out = []
     for i in range(0, x.shape[0], runs_per_chunk):
         a, b = x[i:i + runs_per_chunk].double(), y[i:i + runs_per_chunk].double()

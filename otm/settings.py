@@ -244,16 +244,18 @@ class ModelSettings:
     noise_std: float = setting(0.1, "observation noise std")
     y: Any = setting(None, "the observation (a list, one number per observed value); null: a true state "
                            "is drawn from the prior (seeded) and observed. Static mode only")
-    ell: Optional[float] = setting(None, "circle_range: distance of the robot from the room's centre, in [0, 1)")
+    ell: Optional[float] = setting(None, "circle_range, torus_range: distance of the robot from the room's centre, in [0, 1)")
     x_low: Optional[float] = setting(None, "pose_range: the prior's x is uniform on [x_low, x_high]")
     x_high: Optional[float] = setting(None, "pose_range: see x_low")
     m0: Any = setting(None, "linear_gaussian: prior mean (manifold.dim numbers)")
     P0: Any = setting(None, "linear_gaussian: prior covariance (dim x dim)")
     H: Any = setting(None, "linear_gaussian: observation matrix (m x dim)")
     plot_components: Any = setting(None, "rotation: the (row, column) entries of R to plot, 0-based")
-    process_std: Optional[float] = setting(None, "circle_range, dynamic: process noise std of "
+    process_std: Optional[float] = setting(None, "circle_range (dynamic), torus_range: process noise std of "
                                                  "theta_t = theta_{t-1} + u + xi")
-    u_true: Optional[float] = setting(None, "circle_range, dynamic: the true velocity, rad per step")
+    u_true: Optional[float] = setting(None, "circle_range (dynamic), torus_range: the true velocity, rad per step")
+    dim: Optional[int] = setting(None, "torus_range: the number of angles d (the state is on T^d; "
+                                       "manifold.dim follows it)")
     params: Dict[str, Any] = setting({}, "the keys of a model class outside the typed ones above "
                                          "(e.g. se2_localization: gps_std, odo_std, radius, ...)")
     exact: Dict[str, int] = setting({}, "sizes of the exact reference posterior (keys depend on the model)")
@@ -271,7 +273,7 @@ class ModelSettings:
                     f"manifold: drop the manifold override)")
         require(self.mode in FILTER_MODES, k("mode"), self.mode, f"allowed: {', '.join(FILTER_MODES)}")
         check_number(k("noise_std"), self.noise_std, positive=True)
-        for name in ("ell", "x_low", "x_high", "m0", "P0", "H", "plot_components", "process_std", "u_true"):
+        for name in ("ell", "x_low", "x_high", "m0", "P0", "H", "plot_components", "process_std", "u_true", "dim"):
             if name not in cls.settings_keys:
                 require(getattr(self, name) is None, k(name), getattr(self, name),
                         f"not read by model kind {self.kind} (leave it null)")
@@ -309,7 +311,7 @@ class SequentialSettings:
     steps: int = setting(20, "dynamic: time steps per simulation")
     simulations: int = setting(10, "dynamic: independent simulations averaged for the MSE (the paper's 10)")
     filters: List[str] = setting(["ot", "enkf", "sir"], "dynamic: the filters to run, all on the same runs "
-                                                        "(otm.filtering.FILTERS: ot, sir, enkf, iekf)")
+                                                        "(otm.filtering.FILTERS: ot, sir, enkf, iekf, exact)")
     u_assumed: Dict[str, float] = setting({}, "dynamic: setup name -> the constant input the filters are told "
                                               "instead of the model's (one run of every filter per setup, same "
                                               "truths); empty: one setup with the model's own inputs")
@@ -322,6 +324,10 @@ class SequentialSettings:
     recentre: bool = setting(False, "dynamic: standardise the networks' inputs (embedded particles and "
                                     "simulated observations) on each update's particles, so a warm start "
                                     "carries over wherever the particles have moved")
+    ed_ticks: List[int] = setting([1, 5, 10, 20], "dynamic, with the exact filter among filter.filters: the "
+                                                  "ticks at which every particle filter's energy distance to "
+                                                  "exact posterior draws is measured (ticks past filter.steps "
+                                                  "are skipped)")
     gaussian_part: bool = setting(False, "dynamic: the OT filter's U is the Gaussian OT map of each update's "
                                          "particles and simulated observations (fitted in closed form) plus "
                                          "the network, which learns what the Gaussian map misses")
@@ -351,6 +357,8 @@ class SequentialSettings:
         check_int(k("obs_per_particle"), self.obs_per_particle, 1)
         require(isinstance(self.recentre, bool), k("recentre"), self.recentre, "must be true or false")
         require(isinstance(self.gaussian_part, bool), k("gaussian_part"), self.gaussian_part, "must be true or false")
+        require(isinstance(self.ed_ticks, (list, tuple)) and all(_is_int(t) and t >= 1 for t in self.ed_ticks),
+                k("ed_ticks"), self.ed_ticks, "a list of ticks >= 1")
 
 
 # ---- the two commands --------------------------------------------------------------------
@@ -448,6 +456,9 @@ class FilterConfig(_ProblemSettings):
 
     def check(self) -> "FilterConfig":
         self.check_run()
+        if self.model.dim is not None:
+            # manifold.dim may follow model.dim (torus_dynamic): name the key the user set
+            check_int("model.dim", self.model.dim, 1)
         for name in ("manifold", "network", "optimizer", "eval"):
             getattr(self, name).check(name)
         self.model.check("model", manifold=self.manifold)

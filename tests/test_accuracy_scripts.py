@@ -44,3 +44,17 @@ def test_filter_accuracy_table(tmp_path):
     assert md.count("| S1 static |") == 1 and "failed" not in md
     runs = json.loads((out / "filter_accuracy.json").read_text())["runs"]
     assert len(runs) == 1 and runs[0]["mode_mass"] is not None
+
+
+def test_scaling_filter_table(tmp_path):
+    out = tmp_path / "scal"
+    _run("scaling_filter.py", ["--dims", "1", "2", "--n", "60", "--particles", "40", "--dim-for-n", "2",
+                               "--out", str(out), "--", "filter.simulations=2", "filter.steps=3",
+                               "filter.iterations_first=10", "optimizer.iterations=3", "model.exact.n_grid=256",
+                               "filter.ed_ticks=[1,3]"], tmp_path)
+    md = (out / "scaling_filter.md").read_text()
+    assert "| 1 | 60 |" in md and "| 2 | 60 |" in md and "| 2 | 40 |" in md and "failed" not in md
+    assert "- d = 1: exact MSE" in md
+    runs = json.loads((out / "scaling_filter.json").read_text())["runs"]
+    assert [(r["d"], r["n"]) for r in runs] == [(1, 60), (2, 60), (2, 40)]
+    assert all(r["sir_ess"] <= r["n"] for r in runs) and (out / "scaling.png").is_file()

@@ -93,7 +93,10 @@ def test_every_filter_runs_on_a_model_written_here_and_tracks_the_exact_posterio
     sim = model.simulate(6, 8, torch.Generator().manual_seed(1))
     filters = make_filters(list(FILTERS), particles=300, optimizer={"iterations": 30},
                            schedule={"iterations_first": 200, "obs_per_particle": 5})
-    out = run_filters(model, sim, filters)
+    # every filter but the exact grid filter (a state of independent angles) runs on R^2
+    refused = {k for k, f in filters.items() if f.supports(model)}
+    assert refused == {"exact"}
+    out = run_filters(model, sim, {k: f for k, f in filters.items() if k not in refused})
     exact = kalman_means(sim)
     truth_err = {k: float(v["sq_dist"].mean().sqrt()) for k, v in out.sq_errors.items()}
     gap = {k: float((out.estimates[k].double() - exact).norm(dim=-1)[:, 1:].square().mean().sqrt())

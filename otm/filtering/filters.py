@@ -6,6 +6,7 @@ A new filter is one :class:`~otm.filtering.sequential.SequentialFilter` class pl
 from __future__ import annotations
 
 from otm.filtering.enkf import EnKFFilter
+from otm.filtering.grid import ProductGridFilter
 from otm.filtering.iekf import InvariantEKF
 from otm.filtering.ot_filter import OTFilter
 from otm.filtering.sir import SIRFilter
@@ -22,6 +23,8 @@ FILTERS = {
     "sir": lambda cfg, **_: SIRFilter(cfg.filter.particles),
     "enkf": lambda cfg, **_: EnKFFilter(cfg.filter.particles),
     "iekf": lambda cfg, **_: InvariantEKF(),
+    # exact for models of independent angles (their grid hooks): cells per angle from model.exact.n_grid
+    "exact": lambda cfg, **_: ProductGridFilter(cfg.model.exact.get("n_grid", 2048), snapshot_draws=cfg.filter.particles),
 }
 
 

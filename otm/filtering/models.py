@@ -16,7 +16,7 @@ import torch
 from otm.filtering.exact import (consistent_rotations, grid_posterior_s1, grid_posterior_se2,
                                  sample_posterior_so3)
 from otm.filtering.model import Simulation, StateSpaceModel, register_model, weighted_sampler
-from otm.manifolds import SE2, SO3, Circle, Euclidean
+from otm.manifolds import SE2, SO3, Circle, Euclidean, Torus
 from otm.manifolds.circle import TWO_PI, angle_diff, wrap_angle
 from otm.manifolds.so3 import random_rotations
 from otm.settings import require
@@ -61,8 +61,49 @@ def distance_to_origin(theta: torch.Tensor) -> torch.Tensor:
     return angle_diff(theta.double(), torch.zeros((), dtype=torch.float64)).abs()
 
 
+def range_reading(theta: torch.Tensor, ell: float) -> torch.Tensor:
+    """h(theta) = ell cos(theta) + sqrt(1 - ell^2 sin(theta)^2), elementwise: the wall's distance along theta."""
+    s = torch.sin(theta)
+    return ell * torch.cos(theta) + torch.sqrt(1.0 - ell ** 2 * s * s)
+
+
+def wrapped_normal_log_density(offsets: torch.Tensor, mean: torch.Tensor, std: float, terms: int = 3) -> torch.Tensor:
+    """log of the wrapped normal density WN(mean, std^2) at angles ``offsets``, broadcast: the sum over the
+    2 ``terms`` + 1 images nearest the wrapped difference (exact to round-off for std below ~2)."""
+    k = torch.arange(-terms, terms + 1, dtype=torch.float64, device=offsets.device)
+    diff = angle_diff(offsets.double(), mean.double())                   # in (-pi, pi]: exactly periodic
+    z = (diff[..., None] + TWO_PI * k) / std
+    return torch.logsumexp(-0.5 * z * z, -1) - math.log(std * math.sqrt(2.0 * math.pi))
+
+
+class _RangeSensorAngles:
+    """What the paper's dynamic S1 example and its d-fold product share: one range reading and one
+    random walk theta_t = theta_{t-1} + u + xi per angle, and the exact filter's hooks
+    (:class:`otm.filtering.grid.ProductGridFilter`)."""
+
+    ell: float
+    noise_std: float
+    process_std: float
+
+    def grid_step_log_density(self, offsets, u):
+        drift = torch.zeros(1, 1, dtype=torch.float64) if u is None else u.double().reshape(-1, 1)
+        return wrapped_normal_log_density(offsets[None], drift, self.process_std)
+
+    def grid_log_likelihood(self, y, angles):
+        hx = range_reading(angles.double(), self.ell)                         # (G,)
+        r = (y.double().reshape(y.shape[0], -1)[..., None] - hx) / self.noise_std
+        return -0.5 * r * r
+
+    def _step(self, x, u, generator):
+        u = torch.as_tensor(0.0 if u is None else u, dtype=x.dtype, device=x.device)
+        if u.dim():  # (K, 1): the same velocity for every particle and angle of run k
+            u = u.reshape(u.shape[0], *([1] * (x.dim() - 1)))
+        xi = torch.randn(x.shape, generator=generator, dtype=x.dtype, device=x.device)
+        return wrap_angle(x + u + self.process_std * xi)
+
+
 @register_model("circle_range")
-class CircleRangeSensor(StateSpaceModel):
+class CircleRangeSensor(_RangeSensorAngles, StateSpaceModel):
     """Robot in the unit circular room at distance ``ell`` from the centre, state = heading theta on S1.
 
     h(theta) = ell cos(theta) + sqrt(1 - ell^2 sin(theta)^2): the distance to the wall
@@ -108,11 +149,13 @@ class CircleRangeSensor(StateSpaceModel):
                    process_std=float(ms.process_std) if dyn else PAPER_NOISE_STD,
                    u_true=float(ms.u_true) if dyn else 0.0)
 
+    grid_angles = 1
+
     def propagate(self, x, u, generator=None):
-        u = torch.as_tensor(0.0 if u is None else u, dtype=x.dtype, device=x.device)
-        u = u.reshape(u.shape[:-1] + (1,) * (x.dim() - u.dim() + 1)) if u.dim() else u
-        xi = torch.randn(x.shape, generator=generator, dtype=x.dtype, device=x.device)
-        return wrap_angle(x + u + self.process_std * xi)
+        return self._step(x, u, generator)
+
+    def grid_points(self, theta):
+        return theta[..., 0]
 
     def simulate(self, runs, steps, generator=None):
         theta = [self.sample_prior(runs, generator)]
@@ -137,8 +180,7 @@ class CircleRangeSensor(StateSpaceModel):
         return None
 
     def h(self, x):
-        s = torch.sin(x)
-        return (self.ell * torch.cos(x) + torch.sqrt(1.0 - self.ell ** 2 * s * s)).unsqueeze(-1)
+        return range_reading(x, self.ell).unsqueeze(-1)
 
     def sample_prior(self, n, generator=None):
         return TWO_PI * torch.rand(n, generator=generator)
@@ -154,6 +196,81 @@ class CircleRangeSensor(StateSpaceModel):
 
     def __repr__(self):
         return f"CircleRangeSensor(ell={self.ell}, noise_std={self.noise_std})"
+
+
+@register_model("torus_range")
+class TorusRangeSensor(_RangeSensorAngles, StateSpaceModel):
+    """d independent copies of the paper's dynamic S1 example: the state theta on T^d, each angle
+    theta_i its own random walk theta_i + u + xi_i (the same known u) and its own range reading
+    h(theta_i) + w_i (:class:`CircleRangeSensor`'s h). The filters see a d-dimensional state and
+    reading and are not told that they factorise; the exact filter
+    (:class:`~otm.filtering.grid.ProductGridFilter`) is, through the grid hooks. Scored by the squared
+    error of the estimate of f(theta) = mean_i d_S1(theta_i, 0). At d = 1 the truths and readings are
+    those of the S1 example with the same seed.
+    """
+
+    input_dim = 1
+    manifold_name = "torus"
+    settings_keys = ("ell", "process_std", "u_true", "dim")
+    dynamic = True
+    error_labels = {"f": ("mean_i d(theta_i, 0)", "rad", 1.0)}
+
+    def __init__(self, dim: int = 8, ell: float = 0.5, noise_std: float = PAPER_NOISE_STD,
+                 process_std: float = PAPER_NOISE_STD, u_true: float = 0.1):
+        if not 0.0 <= ell < 1.0:
+            raise ValueError(f"ell must lie in [0, 1) (inside the unit room), got {ell}")
+        self.dim = self.obs_dim = self.grid_angles = int(dim)
+        self.ell, self.noise_std = float(ell), float(noise_std)
+        self.process_std, self.u_true = float(process_std), float(u_true)
+        self.manifold = Torus(self.dim)
+
+    @classmethod
+    def check_settings(cls, ms, k, dim=None) -> None:
+        from otm.settings import check_int, check_number
+        check_int(k("dim"), ms.dim, 1)
+        require(dim is None or dim == ms.dim, k("dim"), ms.dim,
+                f"must equal manifold.dim={dim} (the state is on T^model.dim; leave manifold.dim to follow it)")
+        check_number(k("ell"), ms.ell, low=0.0, high=1.0, high_open=True,
+                     allowed="must lie in [0, 1) (the robot is inside the unit room)")
+        check_number(k("process_std"), ms.process_std, positive=True)
+        check_number(k("u_true"), ms.u_true)
+
+    @classmethod
+    def from_settings(cls, ms):
+        return cls(dim=int(ms.dim), ell=float(ms.ell), noise_std=float(ms.noise_std),
+                   process_std=float(ms.process_std), u_true=float(ms.u_true))
+
+    def sample_prior(self, n, generator=None):
+        return TWO_PI * torch.rand(n, self.dim, generator=generator)
+
+    def h(self, x):
+        return range_reading(x, self.ell)
+
+    def propagate(self, x, u, generator=None):
+        return self._step(x, u, generator)
+
+    def simulate(self, runs, steps, generator=None):
+        theta = [self.sample_prior(runs, generator)]
+        u = torch.full((runs, 1), self.u_true)
+        for _ in range(steps):  # a loop over time, not particles
+            theta.append(self.propagate(theta[-1], u, generator))
+        truth = torch.stack(theta, 1)                                       # (K, T + 1, d)
+        return Simulation(truth=truth, inputs=torch.full((runs, steps, 1), self.u_true),
+                          obs_ticks=torch.arange(1, steps + 1), observations=self.observe(truth[:, 1:], generator))
+
+    @staticmethod
+    def f(theta: torch.Tensor) -> torch.Tensor:
+        """mean_i d_S1(theta_i, 0) of points (..., d): (...)."""
+        return distance_to_origin(theta).mean(-1)
+
+    def errors(self, truth, estimate):
+        return {"f": (estimate.expectation(self.f) - self.f(truth)) ** 2}
+
+    def grid_points(self, theta):
+        return theta
+
+    def __repr__(self):
+        return f"TorusRangeSensor(dim={self.dim}, ell={self.ell}, noise_std={self.noise_std})"
 
 
 @register_model("pose_range")

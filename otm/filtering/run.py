@@ -386,14 +386,21 @@ def simulate(exp: FilterExperiment, u_assumed: float | None, sims: list[int], st
     tag = tuple(sims)
     filters = build_filters(exp, exp.cfg.filter.filters, _sub_seed(exp.seed, "networks", *tag))
     gens = {k: _generator(exp.seed, k, *tag) for k in filters}
+    f = exp.cfg.filter
+    reference = "exact" if "exact" in filters else None
     out = run_filters(exp.model, seen, filters, gens, prior_seed=_sub_seed(exp.seed, "particles", *tag),
-                      stop=None if stop is None else (lambda: stop.signum), desc=desc or "filter")
+                      stop=None if stop is None else (lambda: stop.signum), desc=desc or "filter",
+                      reference=reference, reference_ticks=[t for t in f.ed_ticks if t <= sim.steps])
     results = []
     for i in range(len(sims)):
         res = {"truth": sim.truth[i], "inputs": None if seen.inputs is None else seen.inputs[i],
                "observations": sim.observations[i], "obs_ticks": sim.obs_ticks,
                "estimates": {k: v[i] for k, v in out.estimates.items()},
                "sq_errors": {k: {e: v[i] for e, v in errs.items()} for k, errs in out.sq_errors.items()}}
+        if out.reference_ed:
+            res["ed"] = {k: {int(t): float(v[i]) for t, v in ticks.items()} for k, ticks in out.reference_ed.items()}
+            res["ed_floor"] = {k: {int(t): float(v[i]) for t, v in ticks.items()}
+                               for k, ticks in out.reference_floor.items()}
         if i == 0:
             res["snapshots"] = out.snapshots
             res["snapshot_ticks"] = out.snapshot_ticks
@@ -421,9 +428,21 @@ def _score(model, sims: list[dict]) -> dict:
            "mse_time_avg_per_simulation": {k: [float(r["sq_errors"][k][key].mean()) for r in sims] for k in filters},
            "rmse": {k: {e: math.sqrt(float(mse[k][e].mean())) * labels.get(e, (e, "", 1.0))[2] for e in errors}
                     for k in filters}}
+    a = out["mse_time_avg"]
     if "ot" in filters and "sir" in filters:
-        a = out["mse_time_avg"]
         out["ot_over_sir"] = a["ot"] / a["sir"] if a["sir"] > 0 else None
+    if "exact" in filters:
+        # the exact filter's MSE is the floor no filter beats in expectation
+        out["excess_mse_time_avg"] = {k: a[k] - a["exact"] for k in filters if k != "exact"}
+    if "ed" in sims[0]:
+        def mean_over(key):
+            return {k: {t: float(np.mean([r[key][k][t] for r in sims])) for t in ticks}
+                    for k, ticks in sims[0][key].items()}
+        ed, floor = mean_over("ed"), mean_over("ed_floor")
+        out["energy_distance"] = {k: {str(t): v for t, v in ticks.items()} for k, ticks in ed.items()}
+        out["ed_floor"] = {k: {str(t): v for t, v in ticks.items()} for k, ticks in floor.items()}
+        out["ed_over_floor"] = {k: {str(t): v / floor[k][t] if floor[k][t] > 0 else None for t, v in ticks.items()}
+                                for k, ticks in ed.items()}
     return out, mse
 
 

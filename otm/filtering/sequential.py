@@ -100,12 +100,45 @@ class FilterRun:
     #: filter -> seconds spent in its predict and update calls
     seconds: dict[str, float]
     diagnostics: dict[str, dict] = field(default_factory=dict)
+    #: filter -> tick -> (K,) energy distance of its particles to the reference filter's draws
+    reference_ed: dict[str, dict[int, torch.Tensor]] = field(default_factory=dict)
+    #: filter -> tick -> (K,) the same between two independent reference draws of as many points
+    reference_floor: dict[str, dict[int, torch.Tensor]] = field(default_factory=dict)
+
+
+def _reference_distances(model, filters: dict, reference: str, generator: torch.Generator):
+    """Each particle filter's energy distance to draws of the ``reference`` filter, run by run, and the
+    noise floor of as many points: ({filter: (K,)}, {filter: (K,)}), on the embedded points."""
+    from otm.metrics import energy_distances
+
+    ref = filters[reference]
+    m = model.manifold
+
+    def embed(x):
+        return m.embed(x.double()).reshape(x.shape[0], x.shape[1], -1)
+
+    ed, floor, draws = {}, {}, {}
+    for name, f in filters.items():
+        if name == reference or getattr(f, "x", None) is None:
+            continue
+        n = f.x.shape[1]
+        if n not in draws:
+            a = embed(ref.draws(n, generator))
+            # the floor is the expected distance of two independent n-point draws, 2 E|X - X'| / n,
+            # with E|X - X'| the mean over the draw's n (n - 1) distinct pairs (one realised distance
+            # scatters by tens of percent)
+            pairs = torch.stack([torch.cdist(a[i], a[i]).sum() for i in range(a.shape[0])])  # run by run: n^2 each
+            draws[n] = (a, (2.0 * pairs / (n * (n - 1)) / n).cpu())
+        a, floor[name] = draws[n]
+        ed[name] = energy_distances(embed(f.x), a).cpu()
+    return ed, floor
 
 
 def run_filters(model: StateSpaceModel, sim: Simulation, filters: dict[str, SequentialFilter],
                 generators: dict[str, torch.Generator] | None = None, prior_seed: int = 0,
                 snapshot_ticks: list[int] | None = None,
-                stop: Callable[[], int | None] | None = None, desc: str = "filter") -> FilterRun:
+                stop: Callable[[], int | None] | None = None, desc: str = "filter",
+                reference: str | None = None, reference_ticks: list[int] = ()) -> FilterRun:
     """Run every filter over the ticks of ``sim`` on the same truths, inputs and measurements.
 
     ``generators`` holds one seeded generator per filter (default: seeded 1, 2, ...); every filter
@@ -113,6 +146,8 @@ def run_filters(model: StateSpaceModel, sim: Simulation, filters: dict[str, Sequ
     particles start from the same ones; ``snapshot_ticks`` (default: every
     measurement tick and tick 0) selects what figures keep of run 0; ``stop()`` is polled after
     every measurement: a signal number it returns raises :class:`otm.transport.trainer.TrainingInterrupted`.
+    ``reference`` names a filter with ``draws(n, generator)`` (the exact filter): at ``reference_ticks``
+    every particle filter's energy distance to its draws is measured, with the noise floor.
     """
     from otm.transport.trainer import TrainingInterrupted
 
@@ -134,6 +169,10 @@ def run_filters(model: StateSpaceModel, sim: Simulation, filters: dict[str, Sequ
     snapshots = {k: [f.snapshot()[0].detach().cpu()] for k, f in filters.items()} if 0 in snap else \
         {k: [] for k in filters}
     sq: dict[str, dict[str, list]] = {k: {} for k in filters}
+    ref_ed: dict = {}
+    ref_floor: dict = {}
+    ref_ticks = set(reference_ticks) if reference is not None else set()
+    ref_gen = torch.Generator().manual_seed(int(prior_seed) + 1)
     bar = tqdm(range(1, ticks + 1), desc=desc, unit="tick", dynamic_ncols=True, leave=False,
                mininterval=0.5)
     for t in bar:
@@ -150,6 +189,11 @@ def run_filters(model: StateSpaceModel, sim: Simulation, filters: dict[str, Sequ
             estimates[name].append(f.point().detach().cpu())
             if t in snap:
                 snapshots[name].append(f.snapshot()[0].detach().cpu())
+        if t in ref_ticks:
+            ed, floor = _reference_distances(model, filters, reference, ref_gen)
+            for name in ed:
+                ref_ed.setdefault(name, {})[t] = ed[name]
+                ref_floor.setdefault(name, {})[t] = floor[name]
         signum = stop() if j is not None and stop is not None else None
         if signum:
             raise TrainingInterrupted(t, signum)
@@ -157,4 +201,5 @@ def run_filters(model: StateSpaceModel, sim: Simulation, filters: dict[str, Sequ
                      estimates={k: torch.stack(v, 1) for k, v in estimates.items()},
                      snapshots={k: torch.stack(v) if v else torch.empty(0) for k, v in snapshots.items()},
                      snapshot_ticks=snap,
-                     seconds=seconds, diagnostics={k: f.diagnostics for k, f in filters.items()})
+                     seconds=seconds, diagnostics={k: f.diagnostics for k, f in filters.items()},
+                     reference_ed=ref_ed, reference_floor=ref_floor)

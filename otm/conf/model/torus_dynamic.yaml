@@ -1,0 +1,31 @@
+# @package _global_
+# d independent copies of the paper's dynamic S1 example on the torus T^d (issue: where the OT filter
+# wins as the dimension grows). Each angle theta_i + u + xi_i, xi ~ N(0, 0.1^2), read by its own range
+# sensor h(theta_i) + w_i, w ~ N(0, 0.1^2), ell = 0.5; uniform prior; u = 0.1 known; 20 steps;
+# 10 simulations. The filters see a d-dimensional state and reading; the exact filter is the product
+# of d grid filters, so every error is absolute. `otm filter model=torus_dynamic model.dim=8`.
+defaults:
+  - /manifold: torus
+
+model:
+  name: torus_dynamic
+  mode: dynamic
+  kind: torus_range
+  dim: 8                 # d: the number of angles
+  ell: 0.5
+  noise_std: 0.1         # observation noise std of each reading
+  process_std: 0.1       # process noise std of each angle
+  u_true: 0.1            # the known velocity, rad per step
+  exact:
+    n_grid: 2048         # cells per angle of the exact filter
+manifold:
+  dim: ${model.dim}      # T^d follows model.dim
+filter:
+  particles: 1000
+  filters: [ot, sir, enkf, exact]
+  recentre: true         # the posteriors contract to ~0.05 rad per angle: standardise the maps on each step's particles
+  ed_ticks: [1, 5, 10, 20]
+optimizer:
+  iterations: 100        # training iterations at every later step (filter.iterations_first at the first)
+  batch_size: 64
+  ema_decay: 0.0
