@@ -102,6 +102,8 @@ def plot(rows: list[dict], n_main: int, d_main: int, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     ok = [r for r in rows if "error" not in r]
+    if not ok:
+        return
     colors = {"ot": "tab:blue", "sir": "tab:orange", "enkf": "tab:green", "exact": "black"}
     fig, ax = plt.subplots(1, 4, figsize=(17, 4.0))
     dims = sorted({r["d"] for r in ok if r["n"] == n_main})
@@ -119,8 +121,9 @@ def plot(rows: list[dict], n_main: int, d_main: int, path: Path) -> None:
     ax[0].set(xlabel="d", ylabel="time-averaged MSE of f", xscale="log", title=f"MSE vs d (N = {n_main}); exact = floor")
     ax[1].set(xlabel="d", ylabel="ED / noise floor", xscale="log", yscale="log",
               title="energy distance to exact posterior")
-    ax[2].set(xlabel="N", ylabel="excess MSE over exact", xscale="log", yscale="log",
-              title=f"excess MSE vs N (d = {d_main})")
+    ax[2].set(xlabel="N", ylabel="excess MSE over exact", xscale="log", title=f"excess MSE vs N (d = {d_main})")
+    # an excess can be slightly negative (SIR near exact, Monte-Carlo noise): log above 1e-3, linear below
+    ax[2].set_yscale("symlog", linthresh=1e-3)
     ax[3].set(xlabel="d", ylabel="SIR ESS", xscale="log", yscale="log", title=f"SIR effective sample size (N = {n_main})")
     for a in ax:
         a.grid(alpha=0.3)

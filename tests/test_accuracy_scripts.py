@@ -50,7 +50,8 @@ def test_scaling_filter_table(tmp_path):
     out = tmp_path / "scal"
     _run("scaling_filter.py", ["--dims", "1", "2", "--n", "60", "--particles", "40", "--dim-for-n", "2",
                                "--out", str(out), "--", "filter.simulations=2", "filter.steps=3",
-                               "filter.iterations_first=10", "optimizer.iterations=3", "model.exact.n_grid=256",
+                               "filter.iterations_first=10", "optimizer.iterations=3", "optimizer.batch_size=16",
+                               "model.exact.n_grid=256",
                                "filter.ed_ticks=[1,3]"], tmp_path)
     md = (out / "scaling_filter.md").read_text()
     assert "| 1 | 60 |" in md and "| 2 | 60 |" in md and "| 2 | 40 |" in md and "failed" not in md

@@ -64,10 +64,10 @@ def test_at_d_1_the_torus_model_simulates_the_s1_example():
 
 
 def test_the_exact_filter_is_the_floor_and_sir_with_many_particles_reaches_it():
-    # d = 2: SIR with 20000 particles is close to exact; the exact filter's MSE is the lowest
+    # d = 2: SIR with 4000 particles is close to exact; the exact filter's MSE is the lowest
     model = TorusRangeSensor(dim=2)
     sim = model.simulate(8, 6, G().manual_seed(1))
-    filters = {**make_filters(["sir"], particles=20000), "exact": ProductGridFilter(n_grid=1024, draws=20000)}
+    filters = {**make_filters(["sir"], particles=4000), "exact": ProductGridFilter(n_grid=1024, draws=20000)}
     out = run_filters(model, sim, filters, reference="exact", reference_ticks=[1, 6])
     gap = (out.sq_errors["sir"]["f"].sqrt() - out.sq_errors["exact"]["f"].sqrt()).abs()
     err = out.sq_errors["exact"]["f"].sqrt()
@@ -77,8 +77,8 @@ def test_the_exact_filter_is_the_floor_and_sir_with_many_particles_reaches_it():
     ratio = {t: float(out.reference_ed["sir"][t].mean() / out.reference_floor["sir"][t].mean()) for t in (1, 6)}
     assert all(0.3 < r < 40.0 for r in ratio.values()), ratio
     ref = filters["exact"]
-    uniform = model.manifold.embed(model.sample_prior(20000, G().manual_seed(3)).double())[None].expand(8, -1, -1)
-    exact = model.manifold.embed(ref.draws(20000).double())
+    uniform = model.manifold.embed(model.sample_prior(4000, G().manual_seed(3)).double())[None].expand(8, -1, -1)
+    exact = model.manifold.embed(ref.draws(4000).double())
     from otm.metrics import energy_distances
     prior_ratio = float(energy_distances(uniform, exact).mean() / out.reference_floor["sir"][6].mean())
     assert prior_ratio > 50 * ratio[6], (prior_ratio, ratio)
