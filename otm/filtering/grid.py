@@ -1,10 +1,10 @@
 """The exact filter of models whose state is a product of independent circles: one grid filter per angle.
 
-A model opts in with three hooks (see :class:`ProductGridModel`): the number of angles, the
-log-density of one step's move of an angle given the input, and the log-likelihood of each angle's
-own reading. The posterior is then the product of the angles' one-dimensional posteriors, each
-carried on ``n_grid`` cells: the prediction is a circular convolution (by FFT), the update a product
-with the likelihood. Up to the grid's resolution the filter is exact, at any number of angles, so
+A model opts in with the hooks of :class:`ProductGridModel`: the number of angles, the
+log-density of one step's move of an angle given the input, the log-likelihood of each angle's
+own reading, and its points from angles. The posterior is then the product of the angles'
+one-dimensional posteriors, each carried on ``n_grid`` cells: the prediction is a circular
+convolution (by FFT), the update a product with the likelihood. Up to the grid's resolution the filter is exact, at any number of angles, so
 its MSE is the floor the other filters are measured against and its draws are exact posterior
 samples.
 """
@@ -37,8 +37,8 @@ class ProductGridModel:
 
 
 def _has_hooks(model) -> bool:
-    return all(callable(getattr(model, h, None))
-               for h in ("grid_step_log_density", "grid_log_likelihood", "grid_points"))
+    return isinstance(getattr(model, "grid_angles", None), int) and all(
+        callable(getattr(model, h, None)) for h in ("grid_step_log_density", "grid_log_likelihood", "grid_points"))
 
 
 class ProductGridFilter(SequentialFilter):
@@ -54,7 +54,7 @@ class ProductGridFilter(SequentialFilter):
     def supports(self, model):
         if not _has_hooks(model):
             return ("the exact grid filter needs a state of independent angles: the model's "
-                    "grid_step_log_density, grid_log_likelihood and grid_points (otm.filtering.grid)")
+                    "grid_angles, grid_step_log_density, grid_log_likelihood and grid_points (otm.filtering.grid)")
         return None
 
     def start(self, model, sim, generator, prior_generator=None):
