@@ -298,6 +298,10 @@ class ModelSettings:
                     f"(dynamic models: {', '.join(n for n, c in MODELS.items() if c.dynamic)})")
             require(self.y is None, k("y"), self.y,
                     "must be null in dynamic mode (every simulation draws its own truth and observations)")
+            for name, v in self.exact.items():   # the exact filter's sizes, when the model has one
+                require(name in exact_keys, k(f"exact.{name}"), v,
+                        f"unknown key, allowed: {', '.join(exact_keys) or 'none (this model has no exact reference)'}")
+                check_int(k(f"exact.{name}"), v, 2)
         cls.check_settings(self, k, None if manifold is None else manifold.dim)
 
 

@@ -112,4 +112,7 @@ def test_otm_filter_runs_the_torus_model_and_writes_the_reference_metrics(tmp_pa
     bad = subprocess.run([sys.executable, "-m", "otm", "filter", "model=torus_dynamic", "model.dim=0",
                           f"hydra.run.dir={tmp_path / 'bad'}"], capture_output=True, text=True, timeout=120)
     assert bad.returncode != 0 and "model.dim=0" in bad.stderr
+    grid = subprocess.run([sys.executable, "-m", "otm", "filter", "model=torus_dynamic", "model.exact.n_grid=1",
+                           f"hydra.run.dir={tmp_path / 'bad2'}"], capture_output=True, text=True, timeout=120)
+    assert grid.returncode != 0 and "model.exact.n_grid=1: must be >= 2" in grid.stderr
     assert not math.isnan(s["mse_time_avg"]["exact"])

@@ -84,6 +84,33 @@ class _RangeSensorAngles:
     ell: float
     noise_std: float
     process_std: float
+    u_true: float
+
+    @staticmethod
+    def check_walk_settings(ms, k, dynamic: bool) -> None:
+        """Range checks of ``ell`` and, for the dynamics, ``process_std`` and ``u_true``."""
+        from otm.settings import check_number
+        check_number(k("ell"), ms.ell, low=0.0, high=1.0, high_open=True,
+                     allowed="must lie in [0, 1) (the robot is inside the unit room)")
+        if dynamic:
+            check_number(k("process_std"), ms.process_std, positive=True)
+            check_number(k("u_true"), ms.u_true)
+
+    def propagate(self, x, u, generator=None):
+        u = torch.as_tensor(0.0 if u is None else u, dtype=x.dtype, device=x.device)
+        if u.dim():  # (K, 1): the same velocity for every particle and angle of run k
+            u = u.reshape(u.shape[0], *([1] * (x.dim() - 1)))
+        xi = torch.randn(x.shape, generator=generator, dtype=x.dtype, device=x.device)
+        return wrap_angle(x + u + self.process_std * xi)
+
+    def simulate(self, runs, steps, generator=None):
+        theta = [self.sample_prior(runs, generator)]
+        u = torch.full((runs, 1), self.u_true)
+        for _ in range(steps):  # a loop over time, not particles
+            theta.append(self.propagate(theta[-1], u, generator))
+        truth = torch.stack(theta, 1)                                       # (K, T + 1, *point)
+        return Simulation(truth=truth, inputs=torch.full((runs, steps, 1), self.u_true),
+                          obs_ticks=torch.arange(1, steps + 1), observations=self.observe(truth[:, 1:], generator))
 
     def grid_step_log_density(self, offsets, u):
         drift = torch.zeros(1, 1, dtype=torch.float64) if u is None else u.double().reshape(-1, 1)
@@ -93,13 +120,6 @@ class _RangeSensorAngles:
         hx = range_reading(angles.double(), self.ell)                         # (G,)
         r = (y.double().reshape(y.shape[0], -1)[..., None] - hx) / self.noise_std
         return -0.5 * r * r
-
-    def _step(self, x, u, generator):
-        u = torch.as_tensor(0.0 if u is None else u, dtype=x.dtype, device=x.device)
-        if u.dim():  # (K, 1): the same velocity for every particle and angle of run k
-            u = u.reshape(u.shape[0], *([1] * (x.dim() - 1)))
-        xi = torch.randn(x.shape, generator=generator, dtype=x.dtype, device=x.device)
-        return wrap_angle(x + u + self.process_std * xi)
 
 
 @register_model("circle_range")
@@ -135,12 +155,7 @@ class CircleRangeSensor(_RangeSensorAngles, StateSpaceModel):
 
     @classmethod
     def check_settings(cls, ms, k, dim=None) -> None:
-        from otm.settings import check_number
-        check_number(k("ell"), ms.ell, low=0.0, high=1.0, high_open=True,
-                     allowed="must lie in [0, 1) (the robot is inside the unit room)")
-        if ms.mode == "dynamic":
-            check_number(k("process_std"), ms.process_std, positive=True)
-            check_number(k("u_true"), ms.u_true)
+        cls.check_walk_settings(ms, k, ms.mode == "dynamic")
 
     @classmethod
     def from_settings(cls, ms):
@@ -151,21 +166,8 @@ class CircleRangeSensor(_RangeSensorAngles, StateSpaceModel):
 
     grid_angles = 1
 
-    def propagate(self, x, u, generator=None):
-        return self._step(x, u, generator)
-
     def grid_points(self, theta):
         return theta[..., 0]
-
-    def simulate(self, runs, steps, generator=None):
-        theta = [self.sample_prior(runs, generator)]
-        u = torch.full((runs, 1), self.u_true)
-        for _ in range(steps):  # a loop over time, not particles
-            theta.append(self.propagate(theta[-1], u, generator))
-        truth = torch.stack(theta, 1)                                       # (K, T + 1)
-        obs = self.observe(truth[:, 1:], generator)                         # (K, T, 1)
-        return Simulation(truth=truth, inputs=torch.full((runs, steps, 1), self.u_true),
-                          obs_ticks=torch.arange(1, steps + 1), observations=obs)
 
     def errors(self, truth, estimate):
         return {"f": (estimate.expectation(distance_to_origin) - distance_to_origin(truth)) ** 2}
@@ -212,6 +214,7 @@ class TorusRangeSensor(_RangeSensorAngles, StateSpaceModel):
     input_dim = 1
     manifold_name = "torus"
     settings_keys = ("ell", "process_std", "u_true", "dim")
+    exact_keys = ("n_grid",)
     dynamic = True
     error_labels = {"f": ("mean_i d(theta_i, 0)", "rad", 1.0)}
 
@@ -226,14 +229,11 @@ class TorusRangeSensor(_RangeSensorAngles, StateSpaceModel):
 
     @classmethod
     def check_settings(cls, ms, k, dim=None) -> None:
-        from otm.settings import check_int, check_number
+        from otm.settings import check_int
         check_int(k("dim"), ms.dim, 1)
         require(dim is None or dim == ms.dim, k("dim"), ms.dim,
                 f"must equal manifold.dim={dim} (the state is on T^model.dim; leave manifold.dim to follow it)")
-        check_number(k("ell"), ms.ell, low=0.0, high=1.0, high_open=True,
-                     allowed="must lie in [0, 1) (the robot is inside the unit room)")
-        check_number(k("process_std"), ms.process_std, positive=True)
-        check_number(k("u_true"), ms.u_true)
+        cls.check_walk_settings(ms, k, True)
 
     @classmethod
     def from_settings(cls, ms):
@@ -245,18 +245,6 @@ class TorusRangeSensor(_RangeSensorAngles, StateSpaceModel):
 
     def h(self, x):
         return range_reading(x, self.ell)
-
-    def propagate(self, x, u, generator=None):
-        return self._step(x, u, generator)
-
-    def simulate(self, runs, steps, generator=None):
-        theta = [self.sample_prior(runs, generator)]
-        u = torch.full((runs, 1), self.u_true)
-        for _ in range(steps):  # a loop over time, not particles
-            theta.append(self.propagate(theta[-1], u, generator))
-        truth = torch.stack(theta, 1)                                       # (K, T + 1, d)
-        return Simulation(truth=truth, inputs=torch.full((runs, steps, 1), self.u_true),
-                          obs_ticks=torch.arange(1, steps + 1), observations=self.observe(truth[:, 1:], generator))
 
     @staticmethod
     def f(theta: torch.Tensor) -> torch.Tensor:

@@ -18,6 +18,7 @@ from otm.filtering.conditional import ConditionalMap
 from otm.filtering.sequential import ParticleFilter
 from otm.metrics import energy_distances
 from otm.networks import build_networks
+from otm.networks.fields import sym_sqrt
 from otm.transport.trainer import Trainer, TrainData
 
 log = logging.getLogger(__name__)
@@ -33,14 +34,6 @@ def quiet(name: str):
         yield
     finally:
         logger.setLevel(old)
-
-
-def _sqrtm(m: torch.Tensor, inverse: bool = False) -> torch.Tensor:
-    """Symmetric square root (or its inverse) of SPD matrices (..., d, d), by eigendecomposition."""
-    lam, q = torch.linalg.eigh(m)
-    lam = lam.clamp_min(1e-12 * lam.abs().amax(-1, keepdim=True).clamp_min(1e-300))
-    r = lam.rsqrt() if inverse else lam.sqrt()
-    return (q * r.unsqueeze(-2)) @ q.transpose(-1, -2)
 
 
 def gaussian_conditional_map(manifold, x: torch.Tensor, y: torch.Tensor):
@@ -66,8 +59,8 @@ def gaussian_conditional_map(manifold, x: torch.Tensor, y: torch.Tensor):
     p = p_vv + reg
     p_y = p - gain @ p_vy.transpose(1, 2)
     p_y = 0.5 * (p_y + p_y.transpose(1, 2)) + reg
-    half, ihalf = _sqrtm(p), _sqrtm(p, inverse=True)
-    a = ihalf @ _sqrtm(half @ p_y @ half) @ ihalf
+    half, ihalf = sym_sqrt(p), sym_sqrt(p, inverse=True)
+    a = ihalf @ sym_sqrt(half @ p_y @ half) @ ihalf
     c = ((eye - a) @ vm[..., None]).squeeze(-1)
     return base, a, gain, ym, c, vm, p
 

@@ -13,6 +13,15 @@ from otm.manifolds import Manifold
 from otm.networks.mlp import ResidualMLP
 
 
+def sym_sqrt(m: torch.Tensor, inverse: bool = False) -> torch.Tensor:
+    """Symmetric square root (or its inverse) of SPD matrices (..., d, d), by eigendecomposition; eigenvalues
+    below 1e-12 of the largest are raised to it, so a flat direction gives a large, finite inverse."""
+    lam, q = torch.linalg.eigh(m)
+    lam = lam.clamp_min(1e-12 * lam.abs().amax(-1, keepdim=True).clamp_min(1e-300))
+    r = lam.rsqrt() if inverse else lam.sqrt()
+    return (q * r.unsqueeze(-2)) @ q.transpose(-1, -2)
+
+
 def _mv(mat: torch.Tensor, vec: torch.Tensor) -> torch.Tensor:
     """Batched matrix-vector product mat @ vec over the leading dims."""
     return (mat @ vec.unsqueeze(-1)).squeeze(-1)
@@ -100,11 +109,10 @@ class _ManifoldNet(nn.Module):
                        (self.aff_c, c), (self.aff_mean, mean)):
             buf.copy_(v.reshape(buf.shape).to(buf))
         self.aff_a_inv.copy_(torch.linalg.inv(self.aff_a.double()).to(self.aff_a_inv))
-        lam, q = torch.linalg.eigh(cov.reshape(self.aff_sqrt.shape).double())
-        lam = lam.clamp_min(1e-12 * lam.amax(-1, keepdim=True).clamp_min(1e-300))
-        for buf, r in ((self.aff_sqrt, lam.sqrt()), (self.aff_isqrt, lam.rsqrt())):
-            buf.copy_(((q * r.unsqueeze(-2)) @ q.transpose(-1, -2)).to(buf))
-        self.aff_scale.copy_(lam.mean(-1).to(self.aff_scale))
+        cov = cov.reshape(self.aff_sqrt.shape).double()
+        self.aff_sqrt.copy_(sym_sqrt(cov).to(self.aff_sqrt))
+        self.aff_isqrt.copy_(sym_sqrt(cov, inverse=True).to(self.aff_isqrt))
+        self.aff_scale.copy_((cov.diagonal(dim1=-2, dim2=-1).mean(-1)).to(self.aff_scale))  # the mean eigenvalue
 
     @torch.no_grad()
     def drop_correction(self, runs: torch.Tensor) -> None:
