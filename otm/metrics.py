@@ -57,6 +57,49 @@ def _circle_pair_sum(manifold: Circle, a: torch.Tensor, b: torch.Tensor) -> floa
     return circle_chordal_pair_sum(a, b)
 
 
+#: ``test(manifold, x, y) -> {name: value}``: a two-sample goodness-of-fit statistic and its p-value
+GoodnessOfFit = Callable[[Manifold, torch.Tensor, torch.Tensor], dict]
+
+#: manifold class -> its two-sample goodness-of-fit test; register with :func:`register_goodness_of_fit`
+GOODNESS_OF_FIT: dict[type[Manifold], GoodnessOfFit] = {}
+
+#: ``@register_goodness_of_fit(cls)``: use ``fn(manifold, x, y)`` for ``cls`` and its subclasses
+register_goodness_of_fit = registrar(GOODNESS_OF_FIT)
+
+
+def goodness_of_fit(manifold) -> GoodnessOfFit | None:
+    """The registered two-sample test of the manifold's class (nearest in its MRO), or None."""
+    return for_manifold(GOODNESS_OF_FIT, manifold)
+
+
+def kuiper_two_sample(a: torch.Tensor, b: torch.Tensor) -> tuple[float, float]:
+    """Kuiper's two-sample statistic V = max(F_a - F_b) + max(F_b - F_a) of angles, and its asymptotic p-value.
+
+    V does not depend on where the circle is cut, which makes it the circular Kolmogorov-Smirnov test.
+    p from Kuiper's series Q(lam) = 2 sum_j (4 j^2 lam^2 - 1) exp(-2 j^2 lam^2) with Stephens'
+    correction lam = (sqrt(n_e) + 0.155 + 0.24 / sqrt(n_e)) V, n_e = n m / (n + m).
+    """
+    a = torch.remainder(a.double().reshape(-1), 2 * math.pi).sort().values
+    b = torch.remainder(b.double().reshape(-1), 2 * math.pi).sort().values
+    both = torch.cat([a, b])
+    fa = torch.searchsorted(a, both, right=True).double() / a.numel()
+    fb = torch.searchsorted(b, both, right=True).double() / b.numel()
+    v = float((fa - fb).max().clamp_min(0) + (fb - fa).max().clamp_min(0))
+    ne = a.numel() * b.numel() / (a.numel() + b.numel())
+    lam = (math.sqrt(ne) + 0.155 + 0.24 / math.sqrt(ne)) * v
+    if lam < 0.4:  # the series converges badly there, and Q is 1 to 9 digits
+        return v, 1.0
+    j = torch.arange(1, 101, dtype=torch.float64)
+    p = float(2 * ((4 * j ** 2 * lam ** 2 - 1) * torch.exp(-2 * j ** 2 * lam ** 2)).sum())
+    return v, min(max(p, 0.0), 1.0)
+
+
+@register_goodness_of_fit(Circle)
+def _circle_kuiper(manifold: Circle, x: torch.Tensor, y: torch.Tensor) -> dict:
+    v, p = kuiper_two_sample(x, y)
+    return {"kuiper": v, "kuiper_p": p}
+
+
 # at most this many pairwise distances per tile (32 MiB of float64)
 _TILE = 1 << 22
 
@@ -155,6 +198,36 @@ def rms_geodesic_error(manifold, a: torch.Tensor, b: torch.Tensor) -> float:
     """Root-mean-square geodesic distance between paired points."""
     with torch.no_grad():
         return float(manifold.sq_dist(a.double(), b.double()).clamp_min(0.0).mean().sqrt())
+
+
+def kde_log_density(manifold, centres: torch.Tensor, x: torch.Tensor, chunk: int = 2048) -> torch.Tensor:
+    """log of a geodesic Gaussian KDE of ``centres`` at points x, up to the normalising constant: (n,).
+
+    Kernel exp(-d^2 / 2h^2), h by Scott's rule in the tangent dimension k, h = s n^(-1/(k+4)), with
+    s^2 = E d(X, X')^2 / 2k (the per-coordinate variance of a Gaussian).
+    """
+    k, n = manifold.tangent_dim, centres.shape[0]
+    with torch.no_grad():
+        c = centres.double()
+        spread = manifold.pairwise_sq_dist(c[:chunk], c[:chunk]).mean() / (2 * k)
+        h2 = float(spread) * n ** (-2.0 / (k + 4))
+        out = [torch.logsumexp(-0.5 * manifold.pairwise_sq_dist(x[i:i + chunk].double(), c) / h2, -1)
+               for i in range(0, x.shape[0], chunk)]
+    return torch.cat(out) - math.log(n)
+
+
+def low_density_shares(manifold, target: torch.Tensor, held_out: torch.Tensor, pushed: torch.Tensor,
+                       level: float = 0.01) -> tuple[float, float]:
+    """(share of ``pushed``, share of ``held_out``) where a KDE of ``target`` is below ``level`` x its maximum.
+
+    The split diagnostic: a forward map that cannot jump leaves a band of the source where the target
+    has almost no mass; the held-out target samples give the share a perfect map would have. The
+    maximum is taken over the held-out points.
+    """
+    ref = kde_log_density(manifold, target, held_out)
+    cut = float(ref.max()) + math.log(level)
+    return (float((kde_log_density(manifold, target, pushed) < cut).double().mean()),
+            float((ref < cut).double().mean()))
 
 
 def mode_masses(manifold, x: torch.Tensor, modes: torch.Tensor, radius: float,

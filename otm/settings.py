@@ -214,6 +214,31 @@ class TransportEvalSettings:
         check_number(_key(prefix, "select_from"), self.select_from, low=0.0, high=1.0)
 
 
+#: `map.forward`'s choices: the paper's map, the semi-discrete map (plain or refined on U), or the best
+FORWARD_MAPS = ("auto", "gradient", "semi_discrete", "semi_discrete_refined")
+
+
+@dataclass
+class MapSettings:
+    """`otm train`'s forward map (otm.transport.semi_discrete; docs/accuracy.md measures them)."""
+
+    forward: str = setting("auto", "gradient: T = exp(-grad phi), the paper's; semi_discrete: the c-transform "
+                                   "argmin over target atoms, which can jump where the map splits; "
+                                   "semi_discrete_refined: moved off the atoms by Newton on U; auto: the one "
+                                   "with the lowest forward energy distance on held-out samples")
+    atoms: int = setting(2048, "target training samples the semi-discrete map lands on (at most data.n_train)")
+    sources: int = setting(8192, "source training samples its potential is balanced on, an exact LP of "
+                                 "sources x atoms (at most data.n_train)")
+    refine_steps: int = setting(4, "Newton steps of semi_discrete_refined")
+
+    def check(self, prefix: str = "map") -> None:
+        require(self.forward in FORWARD_MAPS, _key(prefix, "forward"), self.forward,
+                f"must be one of {', '.join(FORWARD_MAPS)}")
+        check_int(_key(prefix, "atoms"), self.atoms, 2)
+        check_int(_key(prefix, "sources"), self.sources, 2)
+        check_int(_key(prefix, "refine_steps"), self.refine_steps, 1)
+
+
 @dataclass
 class FilterEvalSettings:
     """`otm filter`'s evaluation against the exact posterior."""
@@ -430,10 +455,11 @@ class TrainConfig(_ProblemSettings):
     distribution: DistributionSettings = field(default_factory=DistributionSettings)
     optimizer: OptimizerSettings = field(default_factory=OptimizerSettings)
     eval: TransportEvalSettings = field(default_factory=TransportEvalSettings)
+    map: MapSettings = field(default_factory=MapSettings)
 
     def check(self) -> "TrainConfig":
         self.check_run()
-        for name in ("manifold", "network", "optimizer", "data", "eval"):
+        for name in ("manifold", "network", "optimizer", "data", "eval", "map"):
             getattr(self, name).check(name)
         _check_batches(self.optimizer, self.data.n_train, "data.n_train")
         return self

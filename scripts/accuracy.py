@@ -21,9 +21,15 @@ CASES = {
     "S1 mixture (2)": ["manifold=s1", "distribution=s1_mixture"],
     "SE(2)": ["manifold=se2"],
     "SO(3)": ["manifold=so3"],
+    "S1 split (development)": ["manifold=s1", "distribution=s1_far"],
+    "SO(3) split (development)": ["manifold=so3", "distribution=so3_far"],
 }
 KEYS = ["ed_forward_ratio", "ed_backward_ratio", "cost_forward_ratio", "cost_backward_ratio",
-        "map_rms_forward", "map_rms_backward", "train_wall_time_s"]
+        "map_rms_forward", "map_rms_backward", "train_wall_time_s", "low_density_share_forward",
+        "low_density_share_target"]
+#: the paper's map T = exp(-grad phi) on the same runs (metrics.json's *_gradient keys, or the chosen map
+#: itself where it is the gradient one)
+GRADIENT = ["ed_forward_ratio", "cost_forward_ratio", "map_rms_forward", "low_density_share_forward"]
 
 
 #: the page `--docs` writes
@@ -35,7 +41,8 @@ DOCS_INTRO = (
 
 
 def run_one(case: str, seed: int, extra: list[str], root: Path) -> dict:
-    run_dir = root / f"{case.split()[0].replace('(', '').replace(')', '')}_{len(CASES[case])}_s{seed}"
+    slug = "".join(c if c.isalnum() else "_" for c in case).strip("_")
+    run_dir = root / f"{slug}_s{seed}"
     cmd = [sys.executable, "-m", "otm", "train", *CASES[case], f"seed={seed}", *extra, f"hydra.run.dir={run_dir}"]
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True)
@@ -67,7 +74,27 @@ def main() -> None:
                 f"{cell(st['cost_forward_ratio'], 3)} | {cell(st['cost_backward_ratio'], 3)} | {rms} | "
                 f"{st['train_wall_time_s'][0]:.0f} |")
 
-    rows, table = tabulate(a.cases, results, KEYS, len(header), row)
+    for r in results:
+        if "error" not in r:
+            r["chosen"] = r.get("forward_map", "gradient")
+            for k in GRADIENT:
+                r[f"{k}_gradient"] = r.get(f"{k}_gradient", r.get(k))
+    rows, table = tabulate(a.cases, results, KEYS + [f"{k}_gradient" for k in GRADIENT], len(header), row)
+    rows += ["", "| case | forward map chosen (per seed) | ED fwd / floor: chosen / paper's | "
+             "cost fwd / exact: chosen / paper's | map RMS fwd: chosen / paper's | "
+             "low density: chosen / paper's / target |", "|---|---|---|---|---|---|"]
+    for case in a.cases:
+        st = table.get(case, {}).get("median_min_max")
+        if st is None:
+            continue
+        chosen = ", ".join(r["chosen"] for r in results if r["case"] == case and "error" not in r)
+
+        def pair(key, digits=2):
+            return f"{cell(st[key], digits)} / {cell(st[key + '_gradient'], digits)}"
+
+        rms = "–" if st["map_rms_forward"] is None else pair("map_rms_forward", 3)
+        rows.append(f"| {case} | {chosen} | {pair('ed_forward_ratio')} | {pair('cost_forward_ratio', 3)} | {rms} | "
+                    f"{pair('low_density_share_forward', 4)} / {cell(st['low_density_share_target'], 4)} |")
     md = write_table(root, "accuracy", header, rows, a.seeds, {"table": table, "runs": results})
     print(md)
     if a.docs:

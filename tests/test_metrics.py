@@ -144,3 +144,22 @@ def test_transport_cost_so3_rotation_angle():
     # d = sqrt(2) * angle, so 0.5 d^2 = angle^2
     assert metrics.transport_cost(m, z, w) == pytest.approx(0.16, rel=1e-5)
     assert metrics.rms_geodesic_error(m, z, w) == pytest.approx(math.sqrt(2) * 0.4, rel=1e-5)
+
+
+def test_kuiper_two_sample_statistic():
+    import math
+
+    from otm.metrics import kuiper_two_sample
+    g = torch.Generator().manual_seed(0)
+    a = torch.remainder(0.5 * torch.randn(3000, generator=g), 2 * math.pi)
+    b = torch.remainder(0.5 * torch.randn(3000, generator=g), 2 * math.pi)
+    v, p = kuiper_two_sample(a, b)
+    assert p > 0.01
+    # the statistic does not depend on where the circle is cut
+    v_turned, _ = kuiper_two_sample(torch.remainder(a + 3.0, 2 * math.pi), torch.remainder(b + 3.0, 2 * math.pi))
+    assert v_turned == pytest.approx(v, abs=1e-12)
+    # a posterior with tails too light (the same centre, 0.8 of the spread) is rejected
+    _, p_light = kuiper_two_sample(torch.remainder(0.4 * torch.randn(3000, generator=g), 2 * math.pi), b)
+    assert p_light < 1e-3
+    # V of two disjoint samples is 1
+    assert kuiper_two_sample(torch.full((10,), 1.0), torch.full((10,), 2.0))[0] == pytest.approx(1.0)

@@ -31,7 +31,7 @@ from otm.filtering.model import Simulation, build_model
 from otm.filtering.sequential import run_filters
 from otm.filtering.sir import sir_update
 from otm.manifolds import build_manifold
-from otm.metrics import energy_distance, mode_masses, noise_floor
+from otm.metrics import energy_distance, goodness_of_fit, mode_masses, noise_floor
 from otm.networks import build_networks
 from otm.resources import check_memory
 from otm.rundir import HISTORY, RunDir
@@ -313,6 +313,12 @@ def run_static(exp: FilterExperiment, run: RunDir, resume: bool = False) -> dict
     for key, pts in (("ot", ots), ("sir", sirs), ("prior", priors)):
         numbers[f"ed_{key}"], numbers[f"ed_{key}_ratio"] = ed_ratio(pts)
     numbers["ed_floor"] = floor
+    test = goodness_of_fit(m)
+    if test is not None:
+        # against a large exact sample, so the test sees the particles' error, not the reference's
+        big = ref(max(20 * n, 20_000), g)
+        for key, pts in (("ot", ot), ("sir", sir)):
+            numbers.update({f"{name}_{key}": v for name, v in test(m, pts, big).items()})
     numbers.update(extra)
     numbers.update(evidence)
 

@@ -79,6 +79,11 @@ class Manifold(ABC):
         """Geodesic distance d(z, w)."""
         return self.sq_dist(z, w).clamp_min(0.0).sqrt()
 
+    def pairwise_sq_dist(self, z: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+        """(n, m) squared distances between every z_i and every w_j (points (n, *point_shape), (m, ...))."""
+        n, m, shape = z.shape[0], w.shape[0], self.point_shape
+        return self.sq_dist(z.unsqueeze(1).expand(n, m, *shape), w.unsqueeze(0).expand(n, m, *shape))
+
     def sq_norm(self, v: torch.Tensor) -> torch.Tensor:
         """Squared Riemannian norm of tangent coordinates v."""
         g = self.metric_diag().to(v)

@@ -120,6 +120,12 @@ class SO3(Manifold):
     def sq_dist(self, z, w):
         return 2.0 * rotation_angle_sq(z.transpose(-1, -2) @ w)
 
+    def pairwise_sq_dist(self, z, w):
+        # tr(z^T w) = <z, w> entrywise: one matrix product for all pairs. acos of a float32 cosine
+        # loses ~3e-4 rad near 0 and pi, so the product and acos run in float64.
+        tr = z.reshape(z.shape[0], 9).double() @ w.reshape(w.shape[0], 9).double().T
+        return (2.0 * torch.acos(((tr - 1.0) * 0.5).clamp(-1.0, 1.0)).square()).to(z.dtype)
+
     def metric_diag(self):
         # |R[w]x|^2 = tr([w]x^T [w]x) = 2 |w|^2, consistent with d = sqrt(2)|w|.
         return torch.full((3,), 2.0)

@@ -42,6 +42,8 @@ def evaluate_transport(manifold: Manifold, tmap: TransportMap, source: Distribut
     out["ed_backward_floor"] = metrics.noise_floor(manifold, lambda k: draw(source, k), n, r)
     out["ed_forward_ratio"] = out["ed_forward"] / out["ed_forward_floor"]
     out["ed_backward_ratio"] = out["ed_backward"] / out["ed_backward_floor"]
+    out["low_density_share_forward"], out["low_density_share_target"] = metrics.low_density_shares(
+        manifold, tgt, draw(target, n), fwd)
     out["cost_forward"] = metrics.transport_cost(manifold, src, fwd)
     out["cost_backward"] = metrics.transport_cost(manifold, tgt, bwd)
 

@@ -15,14 +15,18 @@ from otm.distributions import DistributionConfigError, build_distribution
 from otm.manifolds import Manifold, build_manifold
 from otm.networks import build_networks
 from otm.resources import check_memory
-from otm.settings import ConfigError, NetworkSettings, OptimizerSettings, TrainConfig, resolve_device
+from otm.settings import ConfigError, MapSettings, NetworkSettings, OptimizerSettings, TrainConfig, resolve_device
 from otm.transport.checkpoint import restore_trainer
 from otm.transport.compiled import resolve_compile
 from otm.transport.evaluate import evaluate_transport
 from otm.transport.maps import TransportMap
+from otm.transport.semi_discrete import SemiDiscreteMap, balanced_potential
 from otm.transport.trainer import TrainData, Trainer
 
 log = logging.getLogger(__name__)
+
+#: the forward numbers of the paper's map that metrics.json also reports when another map was chosen
+GRADIENT_KEYS = ("ed_forward_ratio", "cost_forward_ratio", "map_rms_forward", "low_density_share_forward")
 
 
 def build_trainer(manifold: Manifold, net: NetworkSettings, opt: OptimizerSettings, seed: int, device,
@@ -63,6 +67,10 @@ class TransportExperiment:
         # sampling builds tangent vectors and intermediate points next to the result: about 4x the points
         needs = [("data.n_train", s.data.n_train, 2 * 4 * s.data.n_train * point),
                  ("eval.n", s.eval.n, 4 * s.eval.n * point * (s.eval.repeats + s.eval.trajectory_steps))]
+        if s.map.forward != "gradient":
+            # the semi-discrete balance: POT's LP holds the float64 cost and plan, and a copy
+            n = min(s.map.sources, s.data.n_train) * min(s.map.atoms, s.data.n_train)
+            needs.append(("map.sources", s.map.sources, 3 * 8 * n))
         if exact_ot.exact_solver(m) is None:
             # POT's emd2 holds the float64 cost matrix and the plan (n x n each) and its network copies
             needs.append(("eval.n_exact", s.eval.n_exact, 3 * 8 * s.eval.n_exact ** 2))
@@ -103,6 +111,38 @@ class TransportExperiment:
         return score
 
 
+    def forward_maps(self, phi, field, data: TrainData) -> dict[str, TransportMap]:
+        """The forward maps ``map.forward`` asks for (auto: all of them), by name."""
+        ms: MapSettings = self.s.map
+        m = self.manifold
+        maps = {"gradient": TransportMap(m, phi, field)}
+        if ms.forward == "gradient":
+            return maps
+        atoms = data.q[:ms.atoms]  # the training samples are i.i.d.: the first ones are a sample
+        psi = balanced_potential(m, data.p[:ms.sources], atoms)
+        maps["semi_discrete"] = TransportMap(m, phi, field, SemiDiscreteMap(m, atoms, psi))
+        maps["semi_discrete_refined"] = TransportMap(m, phi, field,
+                                                     SemiDiscreteMap(m, atoms, psi, field, ms.refine_steps))
+        return maps if ms.forward == "auto" else {ms.forward: maps[ms.forward]}
+
+    def choose_forward_map(self, maps: dict[str, TransportMap]) -> tuple[str, dict[str, float]]:
+        """The map with the lowest forward energy distance / floor on held-out samples, and every map's score.
+
+        The held-out samples come from their own seed, apart from training, the held-out selection of
+        iterates and the final evaluation; all maps are scored on the same draws.
+        """
+        if len(maps) == 1:
+            return next(iter(maps)), {}
+        ev, m, dev = self.s.eval, self.manifold, self.device
+        g = torch.Generator().manual_seed(self.s.seed + 3)
+        draws = [(self.source.sample(ev.n, g).to(dev), self.target.sample(ev.n, g).to(dev))
+                 for _ in range(ev.repeats)]
+        floor = metrics.noise_floor(m, lambda k: self.target.sample(k, g).to(dev), ev.n, ev.repeats)
+        scores = {name: sum(metrics.energy_distance(m, tmap.forward(p), q) for p, q in draws) / ev.repeats / floor
+                  for name, tmap in maps.items()}
+        return min(scores, key=scores.get), scores
+
+
 @dataclass
 class TransportResult:
     """What a training run produced: metrics.json's numbers, samples.npz's arrays, the objective's history."""
@@ -131,10 +171,21 @@ def train_transport(settings: TrainConfig, checkpoint: Path | None = None, resum
     if trainer.best is not None:
         log.info("kept the iterate of iteration %d (held-out score %.2f)", trainer.best["iteration"],
                  trainer.best["score"])
-    tmap = TransportMap(exp.manifold, phi.eval(), field.eval())
+    maps = exp.forward_maps(phi.eval(), field.eval(), data)
+    forward_map, scores = exp.choose_forward_map(maps)
+    if scores:
+        log.info("forward map: %s (held-out forward energy distance / floor: %s)", forward_map,
+                 ", ".join(f"{k} {v:.2f}" for k, v in scores.items()))
     g = torch.Generator().manual_seed(s.seed + 1)
-    samples, numbers = evaluate_transport(exp.manifold, tmap, exp.source, exp.target, s.eval, g, exp.device)
-    numbers.update({"train_wall_time_s": trainer.train_seconds, "iterations": trainer.iteration,
+    samples, numbers = evaluate_transport(exp.manifold, maps[forward_map], exp.source, exp.target, s.eval, g,
+                                          exp.device)
+    if forward_map != "gradient" and "gradient" in maps:
+        # the paper's map on the same evaluation draws, next to the chosen one (docs/accuracy.md)
+        g = torch.Generator().manual_seed(s.seed + 1)
+        _, paper = evaluate_transport(exp.manifold, maps["gradient"], exp.source, exp.target, s.eval, g, exp.device)
+        numbers.update({f"{k}_gradient": paper[k] for k in GRADIENT_KEYS if k in paper})
+    numbers.update({"forward_map": forward_map, **{f"forward_score_{k}": v for k, v in scores.items()},
+                    "train_wall_time_s": trainer.train_seconds, "iterations": trainer.iteration,
                     "compiled": trainer.compiled,
                     "selected_iteration": trainer.best["iteration"] if trainer.best else trainer.iteration,
                     "final_objective": trainer.history.objective[-1] if trainer.history.objective else None,
