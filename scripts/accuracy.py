@@ -33,11 +33,17 @@ GRADIENT = ["ed_forward_ratio", "cost_forward_ratio", "map_rms_forward", "low_de
 
 
 #: the page `--docs` writes
-DOCS_TITLE = "Transport accuracy: the paper's four cases"
+DOCS_TITLE = "Transport accuracy: the paper's four cases and two split cases"
 DOCS_INTRO = (
-    'Energy distance of the pushed samples to fresh target samples over its noise floor (1: as good '
-    'as a second sample of the target), transport cost over the exact OT cost, and on S1 the RMS '
-    'error of the maps against the exact ones; median (min-max) over seeds, shipped defaults. ')
+    "Energy distance of the pushed samples to fresh target samples over its noise floor (1: as good "
+    "as a second sample of the target), transport cost over the exact OT cost, and on S1 the RMS "
+    "error of the maps against the exact ones; median (min-max) over seeds, shipped defaults. "
+    "The forward map is `map.forward=auto`: of the paper's T = exp(-grad phi) and the semi-discrete "
+    "maps (otm/transport/semi_discrete.py), the one with the lowest forward energy distance on "
+    "held-out samples; the second table puts the paper's map next to it on the same runs. "
+    "Low density: the share of the pushed mass where a KDE of the target is below 1% of its "
+    "maximum, and that share for target samples. The two split cases are the development cases of "
+    "the transport-accuracy issue (conf/distribution/s1_far.yaml, so3_far.yaml).")
 
 
 def run_one(case: str, seed: int, extra: list[str], root: Path) -> dict:
