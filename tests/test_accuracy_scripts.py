@@ -28,7 +28,8 @@ def test_accuracy_table(tmp_path):
     _run("accuracy.py", ["--cases", "S1 Gaussians (1)", "--seeds", "0", "1", "--out", str(out), "--", *TINY],
          tmp_path)
     md = (out / "accuracy.md").read_text()
-    assert md.count("| S1 Gaussians (1) |") == 1 and "failed" not in md
+    # a row in the main table and one in the chosen-map-against-the-paper's-map table
+    assert md.count("| S1 Gaussians (1) |") == 2 and "failed" not in md and "forward map chosen" in md
     table = json.loads((out / "accuracy.json").read_text())["table"]["S1 Gaussians (1)"]
     assert table["seeds"] == [0, 1]
     med, lo, hi = table["median_min_max"]["ed_forward_ratio"]

@@ -57,6 +57,12 @@ def test_static_filter_writes_every_output(workdir, model):
     for key in ["ed_ot", "ed_sir", "ed_floor", "ed_ot_ratio", "ed_sir_ratio", "train_wall_time_s", "key_metric"]:
         assert np.isfinite(m[key]), key
     assert m["iterations"] == 20
+    # circle posteriors: Kuiper's two-sample test against a large exact sample, the others have none
+    if model == "s1_static":
+        for k in ("ot", "sir"):
+            assert 0.0 < m[f"kuiper_{k}"] <= 1.0 and 0.0 <= m[f"kuiper_p_{k}"] <= 1.0
+    else:
+        assert "kuiper_ot" not in m
     # the map is scored against the exact posterior during training (eval.every) and at the end
     st = m["stability"]
     assert st["ed_ot_ratio_final"] == pytest.approx(m["ed_ot_ratio"], rel=1e-6)

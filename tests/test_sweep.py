@@ -64,7 +64,8 @@ def test_joblib_sweep_runs_jobs_in_parallel_processes(workdir):
     sweep = workdir / "sweep"
     rows = _rows(sweep)
     assert [(r["job"], r["network.width"], r["status"]) for r in rows] == [("0", "8", "ok"), ("1", "16", "ok")]
-    assert len({r["ed_forward_ratio"] for r in rows}) == 2
+    # the backward map is the networks' (map.forward=auto may pick a semi-discrete forward map, which is not)
+    assert len({r["ed_backward_ratio"] for r in rows}) == 2
     md = (sweep / "summary.md").read_text().splitlines()
     assert any(ln.startswith("| network.width | finished | ed_forward_ratio |") for ln in md)
     assert len([ln for ln in md if ln.startswith(("| 8 | 1/1 |", "| 16 | 1/1 |"))]) == 2
