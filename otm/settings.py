@@ -337,6 +337,14 @@ class SequentialSettings:
     particles: int = setting(2000, "particles of every filter (static: prior particles mapped to the "
                                    "posterior and weighted by SIR; dynamic: each filter's ensemble, on which "
                                    "the OT map trains at every step)")
+    stages: int = setting(1, "static: tempering stages; the likelihood splits into `stages` factors L^(1/stages) "
+                             "(Gaussian noise std times sqrt(stages)), each a conditional map trained on the last "
+                             "stage's particles, so no one map contracts the prior to the whole posterior; 1: the "
+                             "paper's single map")
+    localise: float = setting(1.0, "static: train the map on the (state, reading) pairs whose reading is among this "
+                                   "fraction of simulated readings nearest the observation, and move draws of those "
+                                   "states: a prior already moved towards the posterior, with the same posterior "
+                                   "(about n / localise simulations per n pairs); 1: the whole prior (the paper's)")
     steps: int = setting(20, "dynamic: time steps per simulation")
     simulations: int = setting(10, "dynamic: independent simulations averaged for the MSE (the paper's 10)")
     filters: List[str] = setting(["ot", "enkf", "sir"], "dynamic: the filters to run, all on the same runs "
@@ -365,6 +373,11 @@ class SequentialSettings:
         k = lambda name: _key(prefix, name)  # noqa: E731
         check_int(k("particles"), self.particles, 2)
         if not dynamic:
+            check_int(k("stages"), self.stages, 1, 64)
+            check_number(k("localise"), self.localise, low=0.0, high=1.0, positive=True)
+            require(self.stages == 1 or self.localise == 1.0, k("stages"), self.stages,
+                    f"must be 1 while {k('localise')}={self.localise}: tempered stages start from the whole "
+                    f"prior, so add {k('localise')}=1 to temper")
             return
         check_int(k("steps"), self.steps, 1)
         check_int(k("simulations"), self.simulations, 1)

@@ -23,6 +23,13 @@ CASES = {
     "SO(3)": ["manifold=so3"],
     "S1 split (development)": ["manifold=s1", "distribution=s1_far"],
     "SO(3) split (development)": ["manifold=so3", "distribution=so3_far"],
+    # split cases of the same kind that no recipe was tuned on (the issue's first table, SO(3) about
+    # another axis)
+    "S1 split (check)": ["manifold=s1", "distribution=s1_far", "distribution.source.scale=0.2",
+                         "distribution.target.mean=3.0", "distribution.target.scale=0.5"],
+    "SE(2) split (check)": ["manifold=se2", "distribution.target.mean=[1.0,0.5,3.0]"],
+    "SO(3) split (check)": ["manifold=so3", "distribution=so3_far", "distribution.source.scale=0.2",
+                            "distribution.target.mean=[1.6743,1.6743,1.6743]", "distribution.target.scale=0.2"],
 }
 KEYS = ["ed_forward_ratio", "ed_backward_ratio", "cost_forward_ratio", "cost_backward_ratio",
         "map_rms_forward", "map_rms_backward", "train_wall_time_s", "low_density_share_forward",
@@ -33,7 +40,7 @@ GRADIENT = ["ed_forward_ratio", "cost_forward_ratio", "map_rms_forward", "low_de
 
 
 #: the page `--docs` writes
-DOCS_TITLE = "Transport accuracy: the paper's four cases and two split cases"
+DOCS_TITLE = "Transport accuracy: the paper's four cases and five split cases"
 DOCS_INTRO = (
     "Energy distance of the pushed samples to fresh target samples over its noise floor (1: as good "
     "as a second sample of the target), transport cost over the exact OT cost, and on S1 the RMS "
@@ -42,8 +49,11 @@ DOCS_INTRO = (
     "maps (otm/transport/semi_discrete.py), the one with the lowest forward energy distance on "
     "held-out samples; the second table puts the paper's map next to it on the same runs. "
     "Low density: the share of the pushed mass where a KDE of the target is below 1% of its "
-    "maximum, and that share for target samples. The two split cases are the development cases of "
-    "the transport-accuracy issue (conf/distribution/s1_far.yaml, so3_far.yaml).")
+    "maximum, and that share for target samples. The two development split cases are those of the "
+    "transport-accuracy issue (conf/distribution/s1_far.yaml, so3_far.yaml); the three check cases are "
+    "split cases of the same kind that nothing was tuned on (S1 N(0, 0.2^2) -> N(3.0, 0.5^2); SE(2) "
+    "with the target heading turned to 3.0 rad; SO(3) from I to a 2.9 rad rotation about (1, 1, 1), "
+    "scale 0.2).")
 
 
 def run_one(case: str, seed: int, extra: list[str], root: Path) -> dict:

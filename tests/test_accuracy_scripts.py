@@ -38,13 +38,17 @@ def test_accuracy_table(tmp_path):
 
 def test_filter_accuracy_table(tmp_path):
     out = tmp_path / "facc"
-    _run("filter_accuracy.py", ["--cases", "S1 static", "--seeds", "0", "--out", str(out), "--",
-                                "optimizer.iterations=20", "filter.particles=200", "data.n_train=256", "eval.repeats=2",
-                                "model.exact.n_grid=500"], tmp_path)
+    _run("filter_accuracy.py", ["--cases", "S1 static", "S1 static, whole prior", "--seeds", "0", "--out", str(out),
+                                "--", "optimizer.iterations=20", "filter.particles=200", "data.n_train=256",
+                                "eval.repeats=2", "model.exact.n_grid=500"], tmp_path)
     md = (out / "filter_accuracy.md").read_text()
-    assert md.count("| S1 static |") == 1 and "failed" not in md
+    assert md.count("| S1 static |") == 1 and md.count("| S1 static, whole prior |") == 1 and "failed" not in md
     runs = json.loads((out / "filter_accuracy.json").read_text())["runs"]
-    assert len(runs) == 1 and runs[0]["mode_mass"] is not None
+    assert len(runs) == 2 and all(r["mode_mass"] is not None for r in runs)
+    # the shipped recipe moves a localised prior (its distance is reported), the paper's map the prior itself
+    local, whole = runs
+    assert local["ed_source_ratio"] > 0 and whole["ed_source_ratio"] is None
+    assert 0.0 <= local["kuiper_p_ot"] <= 1.0
 
 
 def test_scaling_filter_table(tmp_path):

@@ -94,6 +94,46 @@ def test_static_filter_resumes(workdir):
 
 
 @pytest.mark.slow
+def test_tempering_stages_reach_the_kalman_posterior_and_resume(workdir):
+    """filter.stages=2 on R^1, X ~ N(0, 1), Y = X + W (W ~ N(0, 0.5^2)), y = 1: two maps, each for
+    N(y; x, 2 * 0.5^2), end at the posterior N(0.8, 0.2). A forced re-evaluation restores both
+    stages (the first from its stage file) and gives the same particles without training."""
+    run_dir = workdir / "run"
+    args = ["filter", "model=linear_gaussian", "filter.stages=2", "optimizer.iterations=600", "optimizer.log_every=100",
+            "eval.every=300", "filter.particles=4000", "model.exact.n=20000"]
+    run_otm([*args, f"hydra.run.dir={run_dir}"], workdir)
+    m = json.loads((run_dir / "metrics.json").read_text())
+    assert m["stages"] == 2 and m["iterations"] == 1200
+    assert (run_dir / "stage-1.pt").is_file() and (run_dir / "checkpoint.pt").is_file()
+    ot = np.load(run_dir / "posterior.npz")["ot"][:, 0]
+    assert ot.mean() == pytest.approx(0.8, abs=0.1) and ot.var() == pytest.approx(0.2, rel=0.3)
+    # the monitor scores the last stage only, on the particles the first stage moved
+    assert [h["iteration"] for h in json.loads((run_dir / "history.json").read_text())["monitor"]] == [300, 600]
+    proc = run_otm(["filter", f"resume={run_dir}", "force=true"], workdir)
+    assert "resumed stage 2/2" in proc.stderr + proc.stdout + (run_dir / "filter.log").read_text()
+    np.testing.assert_array_equal(np.load(run_dir / "posterior.npz")["ot"][:, 0], ot)
+
+
+@pytest.mark.slow
+def test_localised_prior_map_reaches_the_kalman_posterior(workdir):
+    """filter.localise=0.3 on R^1, X ~ N(0, 1), Y = X + W (W ~ N(0, 0.5^2)), y = 1: the map trained
+    on pairs with a reading near y moves draws of that localised prior to the posterior N(0.8, 0.2)."""
+    run_dir = workdir / "run"
+    run_otm(["filter", "model=linear_gaussian", "filter.localise=0.3", "optimizer.iterations=800",
+             "optimizer.log_every=100", "eval.every=400", "filter.particles=4000", "model.exact.n=20000",
+             f"hydra.run.dir={run_dir}"], workdir)
+    m = json.loads((run_dir / "metrics.json").read_text())
+    z = np.load(run_dir / "posterior.npz")
+    ot, source = z["ot"][:, 0], z["ot_source"][:, 0]
+    assert ot.mean() == pytest.approx(0.8, abs=0.1) and ot.var() == pytest.approx(0.2, rel=0.3)
+    # the localised prior lies between prior and posterior: its mean moved towards y, its spread wider than the posterior's
+    assert 0.3 < source.mean() < 0.8 and 0.25 < source.var() < 1.0
+    n_pairs = 10_000 + 5 * 4000   # data.n_train and eval.repeats sets of filter.particles
+    assert n_pairs / 0.3 <= m["localise_simulations"] <= n_pairs / 0.3 + 8 * 100_000 + 200_000  # chunks, pilot
+    assert m["ed_source_ratio"] > m["ed_ot_ratio"]
+
+
+@pytest.mark.slow
 def test_dynamic_filter_writes_every_output_and_resumes(workdir):
     run_dir = workdir / "dyn"
     run_otm(["filter", *TINY_DYNAMIC, "filter.simulations=1", f"hydra.run.dir={run_dir}"], workdir)
@@ -156,6 +196,9 @@ def test_dynamic_cfg_job(workdir):
     (["model.noise_std=0"], "model.noise_std"),
     (["data.n_train=10"], "optimizer.batch_size"),
     (["model=s1_dynamic", "model.y=[1.0]"], "model.y"),
+    (["filter.stages=0"], "filter.stages"),
+    (["filter.localise=1.5"], "filter.localise"),
+    (["filter.stages=3", "filter.localise=0.5"], "filter.stages"),
 ])
 def test_bad_config_exits_2_with_one_line(workdir, args, key):
     proc = run_otm(["filter", *args], workdir, check=False)

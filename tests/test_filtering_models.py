@@ -170,3 +170,44 @@ def test_conditional_map_apply_and_tiny_training():
     r = so3.sample_prior(10, g)
     out3 = ConditionalMap(so3.manifold, f3).apply(r, so3.h(r[:1])[0])
     assert out3.shape == (10, 3, 3) and so3.manifold.validate_points(out3) is None
+
+
+@pytest.mark.parametrize("model", [CircleRangeSensor(0.8), RotationSensor(), PoseRangeSensor(),
+                                   LinearGaussian(noise_std=0.5)], ids=lambda m: type(m).__name__)
+def test_tempered_likelihood_is_the_likelihood_to_the_power_one_over_stages(model):
+    """K log p_K(y | x) - log p(y | x) is one constant over x: K tempered updates make one full one."""
+    g = torch.Generator().manual_seed(0)
+    x = model.sample_prior(500, g).double()
+    y = model.observe(model.sample_prior(1, g).double(), g)[0]
+    for k in (2, 5):
+        t = model.tempered(k)
+        assert t.noise_std == pytest.approx(model.noise_std * math.sqrt(k)) and model.noise_std != t.noise_std
+        diff = k * t.log_likelihood(y, x) - model.log_likelihood(y, x)
+        assert float(diff.max() - diff.min()) < 1e-8 * max(1.0, float(diff.abs().max()))
+        # the tempered model's readings spread by sqrt(K) about h(x)
+        r = t.observe(x[:1].expand(20_000, *x.shape[1:]), g) - model.h(x[:1])
+        assert float(r.std()) == pytest.approx(model.noise_std * math.sqrt(k), rel=0.03)
+
+
+def test_localised_prior_keeps_the_conditional_of_x_given_y():
+    """Pairs restricted to readings near y_obs: P(X | Y = y) is that of the model for y in the ball.
+
+    R^1, X ~ N(0, 1), Y = X + W, W ~ N(0, 0.5^2): E[X | y] = 0.8 y and Var[X | y] = 0.2 for every y,
+    so among the accepted pairs x regressed on y has slope 0.8 and residual variance 0.2.
+    """
+    from otm.filtering.conditional import LocalisedPrior
+
+    model = LinearGaussian(noise_std=0.5)
+    g = torch.Generator().manual_seed(0)
+    lp = LocalisedPrior(model, torch.tensor([1.0]), keep=0.1, generator=g)
+    x, y = lp.sample(40_000, g)
+    x, y = x[:, 0].double(), y[:, 0].double()
+    assert x.shape == (40_000,)
+    # the radius keeps a tenth of the readings, all within it
+    assert 0.09 < 40_000 / (lp.simulations - 200_000) < 0.11
+    assert float(((y - 1.0).abs() / lp.scale[0]).max()) <= lp.radius + 1e-9
+    dy = y - y.mean()
+    slope = float((dy * (x - x.mean())).sum() / (dy * dy).sum())
+    resid = x - x.mean() - slope * dy
+    assert slope == pytest.approx(0.8, abs=0.05)
+    assert float(resid.var()) == pytest.approx(0.2, rel=0.05)

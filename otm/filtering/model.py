@@ -18,6 +18,7 @@ registration to run through :func:`otm.filtering.sequential.run_filters`.
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass, replace
 from typing import Callable
@@ -136,6 +137,19 @@ class StateSpaceModel:
         r = (y - hx) / self.noise_std
         const = self.obs_dim * (math.log(self.noise_std) + 0.5 * math.log(2.0 * math.pi))
         return -0.5 * (r * r).sum(-1) - const
+
+    def tempered(self, stages: int) -> "StateSpaceModel":
+        """The model whose likelihood is this one's to the power 1 / stages: the noise std times sqrt(stages).
+
+        For additive Gaussian noise N(y; h(x), s^2)^(1/K) is, up to a constant, N(y; h(x), K s^2), so
+        ``stages`` updates with the tempered model at the same y give this model's posterior.
+        """
+        if self.noise_std is None:
+            raise ValueError(f"{type(self).__name__}: the likelihood is not additive Gaussian noise "
+                             f"(noise_std is None), so it has no tempered model")
+        out = copy.copy(self)
+        out.noise_std = self.noise_std * math.sqrt(stages)
+        return out
 
     # ---- dynamics ---------------------------------------------------------------------
 

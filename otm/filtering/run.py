@@ -25,7 +25,7 @@ from dataclasses import asdict, replace
 import numpy as np
 import torch
 
-from otm.filtering.conditional import ConditionalMap, joint_training_data
+from otm.filtering.conditional import ConditionalMap, LocalisedPrior, joint_training_data
 from otm.filtering.filters import FILTERS
 from otm.filtering.model import Simulation, build_model
 from otm.filtering.sequential import run_filters
@@ -133,10 +133,14 @@ class FilterExperiment:
         f = settings.filter
         # the trainings of one process share the compiled steps: a dynamic run counts all its steps
         later = self.opt.iterations if f.warm_start else f.iterations_first
-        total = f.iterations_first + (f.steps - 1) * later if settings.dynamic else self.opt.iterations
+        total = f.iterations_first + (f.steps - 1) * later if settings.dynamic else self.opt.iterations * f.stages
         self.compile = resolve_compile(settings.compile, total)
         if settings.dynamic:
             build_filters(self, f.filters, 0)   # a filter that cannot run this model: refused at start-up
+        elif f.stages > 1:
+            require(self.model.noise_std is not None, "filter.stages", f.stages,
+                    f"1 for model.kind={settings.model.kind}: tempering needs additive Gaussian observation "
+                    f"noise (the model has no noise_std)")
         check_memory(self.memory_needs())
 
     def memory_needs(self) -> list[tuple[str, object, float]]:
@@ -158,10 +162,10 @@ class FilterExperiment:
                 ("model.exact", "{" + ", ".join(f"{k}: {v}" for k, v in cfg.model.exact.items()) + "}",
                  6 * exact_points * pair)]
 
-    def networks(self, seed: int, runs: int = 1):
+    def networks(self, seed: int, runs: int = 1, standardise_state: bool = False):
         """Fresh seeded conditional networks (phi, U) on the device, ``runs`` of them stacked."""
         return build_networks(self.manifold, self.cfg.network, seed, self.device, cond_dim=self.model.obs_dim,
-                              runs=runs)
+                              runs=runs, standardise_state=standardise_state)
 
     def meta(self) -> dict:
         return {"manifold": self.manifold.name, "network": asdict(self.cfg.network),
@@ -246,6 +250,49 @@ def _stability(monitored: list[dict]) -> dict:
     return out
 
 
+def _stage_file(k: int) -> str:
+    """The checkpoint a finished tempering stage k (0-based, not the last) keeps."""
+    return f"stage-{k + 1}.pt"
+
+
+def _stage_trainer(exp: FilterExperiment, data: TrainData, k: int, stages: int, local: bool = False) -> Trainer:
+    """Fresh networks and their trainer for tempering stage k of ``stages`` (stage 0: the run's seed).
+
+    Later stages start on particles the earlier ones contracted, and a localised prior is
+    concentrated from the start: their networks standardise the embedded points on them.
+    """
+    seed = exp.seed if k == 0 else _sub_seed(exp.seed, "stage", k) % 2 ** 31
+    concentrated = k > 0 or local
+    phi, field = exp.networks(seed, standardise_state=concentrated)
+    for net in (phi, field):
+        net.standardise_condition(data.p_cond)
+        if concentrated:
+            net.standardise_state(data.p)
+    trainer = Trainer(exp.manifold, phi, field, exp.opt, seed=seed, device=exp.device, compile=exp.compile)
+    trainer.meta = exp.meta() if stages == 1 else {**exp.meta(), "stage": k, "stages": stages}
+    return trainer
+
+
+def _restore_stage(trainer: Trainer, run: RunDir, k: int, stages: int, resume: bool, device) -> bool:
+    """On resume, restore stage k: True when it had finished (its stage file), else from the checkpoint
+    when that holds stage k (an unfinished stage trains on from it)."""
+    if not resume:
+        return False
+    if k < stages - 1 and run.file(_stage_file(k)).is_file():
+        restore_trainer(trainer, run.file(_stage_file(k)), map_location=device)
+        return True
+    if load_checkpoint(run.checkpoint).get("meta", {}).get("stage", 0) == k:
+        restore_trainer(trainer, run.checkpoint, map_location=device)
+        log.info("resumed %sfrom %s at iteration %d", "" if stages == 1 else f"stage {k + 1}/{stages} ",
+                 run.checkpoint, trainer.iteration)
+    return False
+
+
+def _push(cmap: ConditionalMap, points: list[torch.Tensor], y: torch.Tensor, device) -> list[torch.Tensor]:
+    """Each point set moved by the conditional map at the observation y (on the device, returned on the CPU)."""
+    return [cmap.apply(p.to(device), y.to(device)).cpu() for p in points]
+
+
 def run_static(exp: FilterExperiment, run: RunDir, resume: bool = False) -> dict:
     """The static example in ``run``: the conditional map, SIR and the exact posterior at one observation."""
     model, m, cfg = exp.model, exp.manifold, exp.cfg
@@ -255,20 +302,10 @@ def run_static(exp: FilterExperiment, run: RunDir, resume: bool = False) -> dict
     prior = model.sample_prior(n, _generator(exp.seed, "particles"))
     # a reading no state explains gives a meaningless posterior: refuse it before training
     evidence = check_observation(model, y, prior, _generator(exp.seed, "evidence"), refuse=exp.y is not None)
-    data = joint_training_data(model, cfg.data.n_train, _generator(exp.seed, "train"))
-
-    phi, field = exp.networks(exp.seed)
-    for net in (phi, field):
-        net.standardise_condition(data.p_cond)
-    trainer = Trainer(m, phi, field, exp.opt, seed=exp.seed, device=exp.device, compile=exp.compile)
-    trainer.meta = exp.meta()
-    ckpt = run.checkpoint
-    if resume:
-        restore_trainer(trainer, ckpt, map_location=exp.device)
-        log.info("resumed from %s at iteration %d", ckpt, trainer.iteration)
-    log.info("%s: y = %s%s; training the conditional map on %s, %d iterations", s.name,
+    stages = cfg.filter.stages
+    log.info("%s: y = %s%s; training the conditional map on %s, %d iterations%s", s.name,
              [round(v, 4) for v in y.tolist()], "" if x_true is None else f" (true state {x_true.tolist()})",
-             m, exp.opt.iterations)
+             m, exp.opt.iterations, "" if stages == 1 else f" in each of {stages} tempering stages")
     # the exact posterior and fixed evaluation sets: `repeats` prior draws (the first is the
     # particle set saved) and as many exact draws, so the monitored iterates are compared on
     # the same points and one energy distance's +-70% scatter is averaged down
@@ -282,28 +319,62 @@ def run_static(exp: FilterExperiment, run: RunDir, resume: bool = False) -> dict
         ed = sum(energy_distance(m, a, b) for a, b in zip(samples, refs)) / len(refs)
         return ed, (ed / floor if floor > 0 else float("nan"))
 
-    def apply_map(trainer_) -> list[torch.Tensor]:
-        cm = ConditionalMap.from_trainer(trainer_)
-        return [cm.apply(p.to(exp.device), y.to(exp.device)).cpu() for p in priors]
-
     hist_path = run.file(HISTORY)
     monitored: list[dict] = []
     if resume and hist_path.exists():
-        monitored = [h for h in json.loads(hist_path.read_text()).get("monitor", [])
-                     if h["iteration"] <= trainer.iteration]
+        monitored = json.loads(hist_path.read_text()).get("monitor", [])
 
-    def monitor(tr) -> None:
-        _, ratio = ed_ratio(apply_map(tr))
-        obj = tr.history.objective[-1] if tr.history.objective else None
-        monitored.append({"iteration": tr.iteration, "objective": obj, "ed_ot_ratio": ratio})
-        run.write_json(HISTORY, {"iteration": tr.history.iterations, "objective": tr.history.objective,
-                                 "monitor": monitored})
+    # stage k moves the last stage's particles by a map trained for the likelihood L^(1/stages)
+    # (stages = 1: the paper's single map from the prior); the evaluation sets ride along.
+    # Localised: the map moves draws of the prior given a reading near y (LocalisedPrior), not
+    # the prior draws SIR weights
+    stage_model = model if stages == 1 else model.tempered(stages)
+    x_stage, y_stage, moved = None, None, priors
+    local = cfg.filter.localise < 1.0
+    if local:
+        lp = LocalisedPrior(model, y, cfg.filter.localise, _generator(exp.seed, "localise"))
+        g_src = _generator(exp.seed, "sources")
+        moved = sources = [lp.sample(n, g_src)[0] for _ in range(repeats)]
+        x_stage, y_stage = lp.sample(cfg.data.n_train, _generator(exp.seed, "train"))
+        log.info("localised prior: readings within %.3g prior-predictive stds of y (%.1f%% of simulations)",
+                 lp.radius, 100 * lp.keep)
+    train_seconds, iterations = 0.0, 0
+    for k in range(stages):
+        last = k == stages - 1
+        tag = ("train",) if k == 0 else ("train", "stage", k)
+        data = joint_training_data(stage_model, cfg.data.n_train, _generator(exp.seed, *tag), x=x_stage, y=y_stage)
+        trainer = _stage_trainer(exp, data, k, stages, local)
+        done = _restore_stage(trainer, run, k, stages, resume, exp.device)
+        if last:
+            def monitor(tr, base=moved) -> None:
+                _, ratio = ed_ratio(_push(ConditionalMap.from_trainer(tr), base, y, exp.device))
+                obj = tr.history.objective[-1] if tr.history.objective else None
+                monitored.append({"iteration": tr.iteration, "objective": obj, "ed_ot_ratio": ratio})
+                run.write_json(HISTORY, {"iteration": tr.history.iterations, "objective": tr.history.objective,
+                                         "monitor": monitored})
 
-    trainer.fit(exp.to_device(data), checkpoint_path=ckpt, checkpoint_every=cfg.checkpoint_every,
-                monitor=monitor, monitor_every=cfg.eval.every)
+            monitored[:] = [h for h in monitored if h["iteration"] <= trainer.iteration]
+        if not done:
+            trainer.fit(exp.to_device(data), checkpoint_path=run.checkpoint, checkpoint_every=cfg.checkpoint_every,
+                        monitor=monitor if last else None, monitor_every=cfg.eval.every if last else 0)
+            if not last:
+                save_checkpoint(run.file(_stage_file(k)), load_checkpoint(run.checkpoint))
+        cmap = ConditionalMap.from_trainer(trainer)
+        moved = _push(cmap, moved, y, exp.device)
+        if not last:
+            x_stage, y_stage = _push(cmap, [data.p], y, exp.device)[0], None
+        train_seconds += trainer.train_seconds
+        iterations += trainer.iteration
+        if stages > 1:
+            log.info("stage %d/%d: energy distance / floor to the exact posterior %.2f", k + 1, stages,
+                     ed_ratio(moved)[1])
 
-    ots = apply_map(trainer)
+    ots = moved
     ot = ots[0]
+    if local:
+        # what the map adds: the localised prior's own distance to the posterior next to the map's
+        extra = {**extra, "localise_radius": lp.radius, "localise_simulations": lp.simulations,
+                 "ed_source_ratio": ed_ratio(sources)[1]}
     g_sir = _generator(exp.seed, "sir")
     sirs = [sir_update(model, p, y, g_sir) for p in priors]
     sir = sirs[0]
@@ -331,7 +402,7 @@ def run_static(exp: FilterExperiment, run: RunDir, resume: bool = False) -> dict
                                 "exact": mode_masses(m, exact, modes, r, exact_w)}
     for key, pts in (("ot", ot), ("sir", sir)):
         numbers.update({f"{key}_{name}": v for name, v in model.summary(pts).items()})
-    numbers.update({"train_wall_time_s": trainer.train_seconds, "iterations": trainer.iteration,
+    numbers.update({"train_wall_time_s": train_seconds, "iterations": iterations, "stages": stages,
                     "compiled": trainer.compiled,
                     "final_objective": trainer.history.objective[-1] if trainer.history.objective else None,
                     "seed": exp.seed, "key_metric": numbers["ed_ot_ratio"]})
@@ -341,6 +412,8 @@ def run_static(exp: FilterExperiment, run: RunDir, resume: bool = False) -> dict
               "exact_weights": _native(exact_w), "y": _native(y)}
     if x_true is not None:
         arrays["x_true"] = _native(x_true)
+    if local:
+        arrays["ot_source"] = _native(sources[0])   # the localised prior draws the map moved
     np.savez(out_dir / "posterior.npz", **arrays)
     run.write_json(HISTORY, {"iteration": trainer.history.iterations, "objective": trainer.history.objective,
                              "monitor": monitored})

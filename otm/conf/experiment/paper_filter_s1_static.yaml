@@ -4,3 +4,5 @@
 defaults:
   - override /model: s1_static
 title: "Fig. OT-FPF-SO2-static: heading from one range reading"
+filter:
+  localise: 1.0         # the paper's map: trained on the whole prior

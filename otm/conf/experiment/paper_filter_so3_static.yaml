@@ -4,3 +4,5 @@
 defaults:
   - override /model: so3_static
 title: "Fig. OT-FPF-SO(3): the two rotations consistent with y"
+filter:
+  localise: 1.0         # the paper's map: trained on the whole prior

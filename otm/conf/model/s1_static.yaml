@@ -14,6 +14,8 @@ model:
   y: null                # the observation; null: a true heading is drawn from the prior (seeded) and observed
   exact:
     n_grid: 2000         # grid points of the exact posterior on [0, 2pi)
+filter:
+  localise: 0.2          # train on the prior given a reading among the 20% nearest y (docs/filter-accuracy.md)
 optimizer:               # this model's training recipe (docs/recipe.md)
   iterations: 3000
   batch_size: 256

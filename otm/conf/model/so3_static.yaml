@@ -15,6 +15,11 @@ model:
   exact:
     n: 200000            # weighted proposals of the exact importance sampler
   plot_components: [[1, 1], [1, 2], [2, 1]]   # (row, column), 0-based: R22, R23, R32 in the paper's 1-based names
+filter:
+  # train on the prior given a reading near y (the 5% of simulated readings nearest it) and move draws
+  # of that localised prior: the map contracts less and need not split the Haar prior in two
+  # (docs/filter-accuracy.md: OT 9.2x the floor with the whole prior, 1.9x localised)
+  localise: 0.05
 optimizer:
   iterations: 8000
   batch_size: 64
