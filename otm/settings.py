@@ -215,7 +215,7 @@ class TransportEvalSettings:
 
 
 #: `map.forward`'s choices: the paper's map, the semi-discrete map (plain or refined on U), or the best
-FORWARD_MAPS = ("auto", "gradient", "semi_discrete", "semi_discrete_refined")
+FORWARD_MAPS = ("auto", "gradient", "semi_discrete", "semi_discrete_refined", "empirical")
 
 
 @dataclass
@@ -224,12 +224,16 @@ class MapSettings:
 
     forward: str = setting("auto", "gradient: T = exp(-grad phi), the paper's; semi_discrete: the c-transform "
                                    "argmin over target atoms, which can jump where the map splits; "
-                                   "semi_discrete_refined: moved off the atoms by Newton on U; auto: the one "
-                                   "with the lowest forward energy distance on held-out samples")
+                                   "semi_discrete_refined: moved off the atoms by Newton on U; empirical: the "
+                                   "exact optimal map between map.empirical_samples draws of P and Q, where the "
+                                   "manifold has a fast exact solver (otm.exact_ot: the circle); auto: of these, "
+                                   "the one with the lowest forward energy distance on held-out samples")
     atoms: int = setting(2048, "target training samples the semi-discrete map lands on (at most data.n_train)")
     sources: int = setting(8192, "source training samples its potential is balanced on, an exact LP of "
                                  "sources x atoms (at most data.n_train)")
     refine_steps: int = setting(4, "Newton steps of semi_discrete_refined")
+    empirical_samples: int = setting(1_000_000, "fresh draws of each of P and Q that the empirical map is exact "
+                                                "between (its own seed)")
 
     def check(self, prefix: str = "map") -> None:
         require(self.forward in FORWARD_MAPS, _key(prefix, "forward"), self.forward,
@@ -237,6 +241,7 @@ class MapSettings:
         check_int(_key(prefix, "atoms"), self.atoms, 2)
         check_int(_key(prefix, "sources"), self.sources, 2)
         check_int(_key(prefix, "refine_steps"), self.refine_steps, 1)
+        check_int(_key(prefix, "empirical_samples"), self.empirical_samples, 2)
 
 
 @dataclass

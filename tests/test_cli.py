@@ -52,6 +52,13 @@ def test_train_writes_every_output(workdir, manifold):
         assert np.isfinite(m[key]), key
     if manifold == "s1":
         assert "map_rms_forward" in m and "map_rms_backward" in m
+    # the chosen forward map, and the paper's on the same draws (the networks' score in a sweep)
+    assert m["forward_map"] in ("gradient", "semi_discrete", "semi_discrete_refined", "empirical")
+    if manifold != "s1":
+        assert m["forward_map"] != "empirical"   # only the circle has a fast exact solver
+    assert np.isfinite(m["ed_forward_ratio_gradient"])
+    if m["forward_map"] == "gradient":
+        assert m["ed_forward_ratio_gradient"] == m["ed_forward_ratio"]
 
 
 @pytest.mark.slow

@@ -125,9 +125,41 @@ def test_low_density_shares_see_mass_in_the_gap():
     assert bad == pytest.approx(0.5, abs=0.03)
 
 
-@pytest.mark.parametrize("key,value", [("forward", "jump"), ("atoms", 1), ("refine_steps", 0)])
+@pytest.mark.parametrize("key,value", [("forward", "jump"), ("atoms", 1), ("refine_steps", 0), ("empirical_samples", 1)])
 def test_map_settings_name_the_bad_key(key, value):
     cfg = TrainConfig()
     setattr(cfg.map, key, value)
     with pytest.raises(ConfigError, match=f"map.{key}="):
         cfg.check()
+
+
+def _circle_experiment(forward: str, manifold: str = "s1", **dists):
+    from otm.transport.experiment import TransportExperiment
+
+    cfg = TrainConfig()
+    cfg.manifold.name = manifold
+    cfg.distribution.source = dists.get("source", {"kind": "gaussian", "mean": 0.0, "scale": 0.3})
+    cfg.distribution.target = dists.get("target", {"kind": "gaussian", "mean": 1.0, "scale": 0.3})
+    cfg.map.forward, cfg.map.empirical_samples = forward, 200_000
+    return TransportExperiment(cfg.check())
+
+
+def test_empirical_map_is_the_exact_map_on_the_circle():
+    """P = N(0, 0.3^2) and Q = N(1, 0.3^2) wrapped: the optimal map is the rotation x -> x + 1. The
+    empirical map (exact between 2e5 draws of each) is it to sampling error; under auto it competes."""
+    exp = _circle_experiment("empirical")
+    maps = exp.forward_maps(None, None, None)
+    assert list(maps) == ["empirical"]
+    x = exp.source.sample(2000, _gen(1))
+    x = x[(torch.remainder(x + math.pi, 2 * math.pi) - math.pi).abs() < 0.75]   # within 2.5 sd
+    err = Circle().dist(maps["empirical"].forward(x), torch.remainder(x + 1.0, 2 * math.pi))
+    assert float(err.max()) < 0.02
+    # the trajectory ends at the image (the geodesic of velocity log_x(T(x)))
+    end = maps["empirical"].trajectory(x, torch.tensor([0.0, 1.0]))[-1]
+    assert float(Circle().dist(end, maps["empirical"].forward(x)).max()) < 1e-5
+
+
+def test_empirical_map_needs_a_fast_exact_solver():
+    with pytest.raises(ConfigError, match="map.forward='empirical'"):
+        _circle_experiment("empirical", "so3", source={"kind": "gaussian", "mean": [0.0, 0.0, 0.0], "scale": 0.3},
+                           target={"kind": "gaussian", "mean": [1.0, 0.0, 0.0], "scale": 0.3})

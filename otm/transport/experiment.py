@@ -57,6 +57,9 @@ class TransportExperiment:
         except DistributionConfigError as e:
             raise ConfigError(str(e)) from e
         self.compile = resolve_compile(settings.compile, settings.optimizer.iterations)
+        if settings.map.forward == "empirical" and exact_ot.exact_solver(self.manifold) is None:
+            raise ConfigError(f"map.forward='empirical': manifold.name={settings.manifold.name} has no fast exact "
+                              f"OT solver (otm.exact_ot registers one for the circle); use auto or semi_discrete")
         check_memory(self.memory_needs())
 
     def memory_needs(self) -> list[tuple[str, object, float]]:
@@ -67,7 +70,7 @@ class TransportExperiment:
         # sampling builds tangent vectors and intermediate points next to the result: about 4x the points
         needs = [("data.n_train", s.data.n_train, 2 * 4 * s.data.n_train * point),
                  ("eval.n", s.eval.n, 4 * s.eval.n * point * (s.eval.repeats + s.eval.trajectory_steps))]
-        if s.map.forward != "gradient":
+        if s.map.forward in ("auto", "semi_discrete", "semi_discrete_refined"):
             # the semi-discrete balance: POT's LP holds the float64 cost and plan, and a copy
             n = min(s.map.sources, s.data.n_train) * min(s.map.atoms, s.data.n_train)
             needs.append(("map.sources", s.map.sources, 3 * 8 * n))
@@ -76,6 +79,9 @@ class TransportExperiment:
             needs.append(("eval.n_exact", s.eval.n_exact, 3 * 8 * s.eval.n_exact ** 2))
         else:
             needs.append(("eval.n_reference", s.eval.n_reference, 4 * 4 * s.eval.n_reference * point))
+            if s.map.forward in ("auto", "empirical"):
+                needs.append(("map.empirical_samples", s.map.empirical_samples,
+                              4 * 4 * s.map.empirical_samples * point))
         return needs
 
     def build(self) -> tuple[Trainer, TrainData]:
@@ -118,11 +124,19 @@ class TransportExperiment:
         maps = {"gradient": TransportMap(m, phi, field)}
         if ms.forward == "gradient":
             return maps
-        atoms = data.q[:ms.atoms]  # the training samples are i.i.d.: the first ones are a sample
-        psi = balanced_potential(m, data.p[:ms.sources], atoms)
-        maps["semi_discrete"] = TransportMap(m, phi, field, SemiDiscreteMap(m, atoms, psi))
-        maps["semi_discrete_refined"] = TransportMap(m, phi, field,
-                                                     SemiDiscreteMap(m, atoms, psi, field, ms.refine_steps))
+        if ms.forward in ("auto", "semi_discrete", "semi_discrete_refined"):
+            atoms = data.q[:ms.atoms]  # the training samples are i.i.d.: the first ones are a sample
+            psi = balanced_potential(m, data.p[:ms.sources], atoms)
+            maps["semi_discrete"] = TransportMap(m, phi, field, SemiDiscreteMap(m, atoms, psi))
+            maps["semi_discrete_refined"] = TransportMap(m, phi, field,
+                                                         SemiDiscreteMap(m, atoms, psi, field, ms.refine_steps))
+        if ms.forward in ("auto", "empirical") and exact_ot.exact_solver(m) is not None:
+            # the exact map between two large samples, interpolated between them; where the optimal map
+            # splits, a source point's image across the gap hangs on its rank to ~n^-1/2, so n matters
+            g = torch.Generator().manual_seed(self.s.seed + 4)
+            n = ms.empirical_samples
+            _, fmap = exact_ot.exact_transport(m, self.source.sample(n, g), self.target.sample(n, g))
+            maps["empirical"] = TransportMap(m, phi, field, fmap)
         return maps if ms.forward == "auto" else {ms.forward: maps[ms.forward]}
 
     def choose_forward_map(self, maps: dict[str, TransportMap]) -> tuple[str, dict[str, float]]:
@@ -179,11 +193,14 @@ def train_transport(settings: TrainConfig, checkpoint: Path | None = None, resum
     g = torch.Generator().manual_seed(s.seed + 1)
     samples, numbers = evaluate_transport(exp.manifold, maps[forward_map], exp.source, exp.target, s.eval, g,
                                           exp.device)
-    if forward_map != "gradient" and "gradient" in maps:
-        # the paper's map on the same evaluation draws, next to the chosen one (docs/accuracy.md)
+    # the paper's map on the same evaluation draws, next to the chosen one (docs/accuracy.md): a sweep over
+    # network keys scores the networks by these, as the chosen map may not read them
+    paper = numbers
+    if forward_map != "gradient":
         g = torch.Generator().manual_seed(s.seed + 1)
-        _, paper = evaluate_transport(exp.manifold, maps["gradient"], exp.source, exp.target, s.eval, g, exp.device)
-        numbers.update({f"{k}_gradient": paper[k] for k in GRADIENT_KEYS if k in paper})
+        _, paper = evaluate_transport(exp.manifold, TransportMap(exp.manifold, phi, field), exp.source, exp.target,
+                                      s.eval, g, exp.device)
+    numbers.update({f"{k}_gradient": paper[k] for k in GRADIENT_KEYS if k in paper})
     numbers.update({"forward_map": forward_map, **{f"forward_score_{k}": v for k, v in scores.items()},
                     "train_wall_time_s": trainer.train_seconds, "iterations": trainer.iteration,
                     "compiled": trainer.compiled,
