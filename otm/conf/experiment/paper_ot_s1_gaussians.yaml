@@ -5,3 +5,5 @@ defaults:
   - override /manifold: s1
   - override /distribution: s1
 title: "Fig. OT-SO(2) (a): Gaussians at 0 and pi"
+map:
+  forward: gradient      # the paper's map T = exp(-grad phi) (the default auto may pick another)

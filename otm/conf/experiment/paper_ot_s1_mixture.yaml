@@ -5,3 +5,5 @@ defaults:
   - override /manifold: s1
   - override /distribution: s1_mixture
 title: "Fig. OT-SO(2) (b): uniform to a two-mode mixture"
+map:
+  forward: gradient      # the paper's map T = exp(-grad phi) (the default auto may pick another)

@@ -5,3 +5,5 @@ defaults:
   - override /manifold: se2
   - override /distribution: se2
 title: "Fig. OT-SE(2): poses moving and turning together"
+map:
+  forward: gradient      # the paper's map T = exp(-grad phi) (the default auto may pick another)

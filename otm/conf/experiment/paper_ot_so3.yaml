@@ -5,3 +5,5 @@ defaults:
   - override /manifold: so3
   - override /distribution: so3
 title: "Fig. OT-SO(3): components of R along the trajectory"
+map:
+  forward: gradient      # the paper's map T = exp(-grad phi) (the default auto may pick another)
