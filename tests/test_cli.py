@@ -56,7 +56,7 @@ def test_train_writes_every_output(workdir, manifold):
     assert m["forward_map"] in ("gradient", "semi_discrete", "semi_discrete_refined", "empirical")
     if manifold != "s1":
         assert m["forward_map"] != "empirical"   # only the circle has a fast exact solver
-    assert np.isfinite(m["ed_forward_ratio_gradient"])
+    assert np.isfinite(m["ed_forward_ratio_gradient"]) and np.isfinite(m["objective_over_exact_cost"])
     if m["forward_map"] == "gradient":
         assert m["ed_forward_ratio_gradient"] == m["ed_forward_ratio"]
 

@@ -25,6 +25,8 @@ from otm.transport.trainer import TrainData, Trainer
 
 log = logging.getLogger(__name__)
 
+#: final objective / exact OT cost above which a run is reported as diverged
+DIVERGED = 10.0
 #: the forward numbers of the paper's map that metrics.json also reports when another map was chosen
 GRADIENT_KEYS = ("ed_forward_ratio", "cost_forward_ratio", "map_rms_forward", "low_density_share_forward")
 
@@ -207,6 +209,14 @@ def train_transport(settings: TrainConfig, checkpoint: Path | None = None, resum
                     "selected_iteration": trainer.best["iteration"] if trainer.best else trainer.iteration,
                     "final_objective": trainer.history.objective[-1] if trainer.history.objective else None,
                     "seed": s.seed, "manifold": exp.manifold.name})
+    j, c = numbers["final_objective"], numbers.get("cost_exact")
+    if j is not None and c:
+        # J estimates the transport cost at the saddle point; far above it, phi grew where U could not follow
+        numbers["objective_over_exact_cost"] = j / c
+        if abs(j) > DIVERGED * c:
+            log.warning("the objective ended at %.3g, %.3gx the exact OT cost %.3g: the max-min game diverged and "
+                        "the networks' maps (the backward map, the paper's forward map) are unreliable; "
+                        "optimizer.lipschitz_penalty=1 bounds grad phi (docs/guide.md)", j, j / c, c)
     log.info("energy distance / floor: forward %.2f, backward %.2f; cost / exact: forward %.3f, backward %.3f",
              numbers["ed_forward_ratio"], numbers["ed_backward_ratio"], numbers["cost_forward_ratio"],
              numbers["cost_backward_ratio"])
