@@ -214,7 +214,8 @@ class TransportEvalSettings:
         check_number(_key(prefix, "select_from"), self.select_from, low=0.0, high=1.0)
 
 
-#: `map.forward`'s choices: the paper's map, the semi-discrete map (plain or refined on U), or the best
+#: `map.forward`'s choices: the paper's map, the semi-discrete map (plain or refined on U), the exact map
+#: between large samples (manifolds with a fast exact solver), or the best
 FORWARD_MAPS = ("auto", "gradient", "semi_discrete", "semi_discrete_refined", "empirical")
 
 
@@ -242,6 +243,10 @@ class MapSettings:
         check_int(_key(prefix, "sources"), self.sources, 2)
         check_int(_key(prefix, "refine_steps"), self.refine_steps, 1)
         check_int(_key(prefix, "empirical_samples"), self.empirical_samples, 2)
+
+    def builds(self, family: str) -> bool:
+        """Whether the run builds the forward maps of ``family`` (semi_discrete: both its variants)."""
+        return self.forward == "auto" or self.forward.startswith(family)
 
 
 @dataclass

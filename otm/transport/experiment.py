@@ -72,7 +72,7 @@ class TransportExperiment:
         # sampling builds tangent vectors and intermediate points next to the result: about 4x the points
         needs = [("data.n_train", s.data.n_train, 2 * 4 * s.data.n_train * point),
                  ("eval.n", s.eval.n, 4 * s.eval.n * point * (s.eval.repeats + s.eval.trajectory_steps))]
-        if s.map.forward in ("auto", "semi_discrete", "semi_discrete_refined"):
+        if s.map.builds("semi_discrete"):
             # the semi-discrete balance: POT's LP holds the float64 cost and plan, and a copy
             n = min(s.map.sources, s.data.n_train) * min(s.map.atoms, s.data.n_train)
             needs.append(("map.sources", s.map.sources, 3 * 8 * n))
@@ -81,7 +81,7 @@ class TransportExperiment:
             needs.append(("eval.n_exact", s.eval.n_exact, 3 * 8 * s.eval.n_exact ** 2))
         else:
             needs.append(("eval.n_reference", s.eval.n_reference, 4 * 4 * s.eval.n_reference * point))
-            if s.map.forward in ("auto", "empirical"):
+            if s.map.builds("empirical"):
                 needs.append(("map.empirical_samples", s.map.empirical_samples,
                               4 * 4 * s.map.empirical_samples * point))
         return needs
@@ -126,13 +126,13 @@ class TransportExperiment:
         maps = {"gradient": TransportMap(m, phi, field)}
         if ms.forward == "gradient":
             return maps
-        if ms.forward in ("auto", "semi_discrete", "semi_discrete_refined"):
+        if ms.builds("semi_discrete"):
             atoms = data.q[:ms.atoms]  # the training samples are i.i.d.: the first ones are a sample
             psi = balanced_potential(m, data.p[:ms.sources], atoms)
             maps["semi_discrete"] = TransportMap(m, phi, field, SemiDiscreteMap(m, atoms, psi))
             maps["semi_discrete_refined"] = TransportMap(m, phi, field,
                                                          SemiDiscreteMap(m, atoms, psi, field, ms.refine_steps))
-        if ms.forward in ("auto", "empirical") and exact_ot.exact_solver(m) is not None:
+        if ms.builds("empirical") and exact_ot.exact_solver(m) is not None:
             # the exact map between two large samples, interpolated between them; where the optimal map
             # splits, a source point's image across the gap hangs on its rank to ~n^-1/2, so n matters
             g = torch.Generator().manual_seed(self.s.seed + 4)
