@@ -351,10 +351,15 @@ class SequentialSettings:
                              "(Gaussian noise std times sqrt(stages)), each a conditional map trained on the last "
                              "stage's particles, so no one map contracts the prior to the whole posterior; 1: the "
                              "paper's single map")
-    localise: float = setting(1.0, "static: train the map on the (state, reading) pairs whose reading is among this "
+    localise: float = setting(1.0, "train the map on the (state, reading) pairs whose reading is among this "
                                    "fraction of simulated readings nearest the observation, and move draws of those "
                                    "states: a prior already moved towards the posterior, with the same posterior "
-                                   "(about n / localise simulations per n pairs); 1: the whole prior (the paper's)")
+                                   "(about n / localise simulations per n pairs; dynamic: prior draws propagated "
+                                   "from the last update's particles); 1: the whole prior (the paper's)")
+    localise_side: float = setting(0.25, "dynamic, with localise < 1: a run whose kept readings leave less than this "
+                                         "share on one side of the measurement (in any component) draws again, "
+                                         "keeping the nearest of all its draws, so the map need not extrapolate "
+                                         "to a measurement in their tail (at most 32 rounds); 0: never")
     steps: int = setting(20, "dynamic: time steps per simulation")
     simulations: int = setting(10, "dynamic: independent simulations averaged for the MSE (the paper's 10)")
     filters: List[str] = setting(["ot", "enkf", "sir"], "dynamic: the filters to run, all on the same runs "
@@ -382,9 +387,9 @@ class SequentialSettings:
     def check(self, prefix: str = "filter", dynamic: bool = False) -> None:
         k = lambda name: _key(prefix, name)  # noqa: E731
         check_int(k("particles"), self.particles, 2)
+        check_number(k("localise"), self.localise, low=0.0, high=1.0, positive=True)
         if not dynamic:
             check_int(k("stages"), self.stages, 1, 64)
-            check_number(k("localise"), self.localise, low=0.0, high=1.0, positive=True)
             require(self.stages == 1 or self.localise == 1.0, k("stages"), self.stages,
                     f"must be 1 while {k('localise')}={self.localise}: tempered stages start from the whole "
                     f"prior, so add {k('localise')}=1 to temper")
@@ -403,6 +408,8 @@ class SequentialSettings:
         for name in ua:
             require(isinstance(name, str) and name.isidentifier(), k("u_assumed"), ua,
                     f"setup name {name!r} must be an identifier (letters, digits, _)")
+        check_number(k("localise_side"), self.localise_side, low=0.0, high=0.5,
+                     allowed="must lie in [0, 0.5] (a share of the kept readings; 0: no redraws)")
         check_int(k("iterations_first"), self.iterations_first, 1)
         check_number(k("lr_warm"), self.lr_warm, positive=True)
         require(isinstance(self.warm_start, bool), k("warm_start"), self.warm_start, "must be true or false")

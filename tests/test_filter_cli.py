@@ -199,6 +199,8 @@ def test_dynamic_cfg_job(workdir):
     (["filter.stages=0"], "filter.stages"),
     (["filter.localise=1.5"], "filter.localise"),
     (["filter.stages=3", "filter.localise=0.5"], "filter.stages"),
+    (["model=s1_dynamic", "filter.localise=0"], "filter.localise"),
+    (["model=s1_dynamic", "filter.localise_side=0.7"], "filter.localise_side"),
 ])
 def test_bad_config_exits_2_with_one_line(workdir, args, key):
     proc = run_otm(["filter", *args], workdir, check=False)

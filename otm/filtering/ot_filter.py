@@ -4,11 +4,18 @@ At each measurement the filter trains, for every run at once (one stacked networ
 own weights), the conditional map of eq. max-min-OT-FPF on its current particles paired with
 observations simulated through the model, and moves the particles with T(x, y) = exp_x(-U(x, y))
 at the run's real measurement. Later updates warm-start from the previous networks.
+
+With ``filter.localise`` < 1 the training pairs come from the localised prior (as the static
+filter's :class:`~otm.filtering.conditional.LocalisedPrior`): fresh prior draws, each the
+propagation of a particle of the last update through the inputs since, of which the fraction
+``localise`` whose simulated readings lie nearest the measurement are kept. The map then moves
+draws of that localised prior, which already lean towards the posterior.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 from contextlib import contextmanager
 from dataclasses import replace
 
@@ -22,6 +29,14 @@ from otm.networks.fields import sym_sqrt
 from otm.transport.trainer import Trainer, TrainData
 
 log = logging.getLogger(__name__)
+
+#: the most rounds of prior draws one localised update makes per run (the first included)
+LOCALISE_ROUNDS = 32
+
+
+def _take(t: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """t[k, idx[k, j]] for runs k and indices j: (K, J, *rest) from t (K, M, *rest)."""
+    return t[torch.arange(t.shape[0])[:, None], idx]
 
 
 @contextmanager
@@ -81,12 +96,88 @@ class OTFilter(ParticleFilter):
         super().__init__(particles)
         self.network, self.opt, self.schedule = network, optimizer, schedule
         self.seed, self.device, self.compile = int(seed), torch.device(device), bool(compile)
-        self.updates = self.dropped = self.checked = 0
+        self.updates = self.dropped = self.checked = self.simulations = self.redrawn = 0
+        self.anchor, self.inputs = None, []
+
+    @property
+    def localised(self) -> bool:
+        return self.schedule.localise < 1.0
 
     def start(self, model, sim, generator, prior_generator=None):
         super().start(model, sim, generator, prior_generator)
         self.phi = self.field = None
-        self.updates = self.dropped = self.checked = 0
+        self.updates = self.dropped = self.checked = self.simulations = self.redrawn = 0
+        self.anchor, self.inputs = self.x, []
+
+    def predict(self, u):
+        if self.localised:
+            # the last update's particles and the inputs since: the localised prior re-propagates them
+            self.inputs.append(u)
+        super().predict(u)
+
+    def training_pairs(self, y, g):
+        """(states, readings) of the training pairs (K, n obs_per_particle, ...) and the particles to move.
+
+        Whole prior: every particle with ``obs_per_particle`` independent readings, moving the
+        particles themselves. Localised: :meth:`localised_pairs`, in random order, moving the
+        first n of them; a further n held out pair the Gaussian check (``gaussian_part``).
+        """
+        s, model = self.schedule, self.model
+        if not self.localised:
+            x = self.x.repeat_interleave(s.obs_per_particle, dim=1)
+            return x, model.observe(x, g), self.x
+        pairs = self.n * s.obs_per_particle + (self.n if s.gaussian_part else 0)
+        x, yy = self.localised_pairs(y, pairs, g)
+        order = torch.argsort(torch.rand(x.shape[:2], generator=g), dim=1)
+        x, yy = _take(x, order), _take(yy, order)
+        if s.gaussian_part:
+            self.held_out = (x[:, -self.n:], yy[:, -self.n:])
+            x, yy = x[:, :-self.n], yy[:, :-self.n]
+        return x, yy, x[:, :self.n]
+
+    def localised_pairs(self, y, pairs: int, g):
+        """The ``pairs`` prior draws (state, reading) per run whose readings lie nearest y.
+
+        ``pairs / localise`` draws per run, each a random particle of the last update propagated
+        through the inputs since and observed; distances in prior-predictive std units per component.
+        Where y lies in the tail of the readings, the nearest ones sit on one side of it and the map
+        would have to extrapolate to y: such a run draws ``pairs / localise`` more, up to
+        ``LOCALISE_ROUNDS`` times in all, keeping the nearest of everything drawn, until at least
+        the share ``localise_side`` of its kept readings lies on either side of y in every component.
+        Selecting on the readings alone keeps P(x | y) for every pair kept.
+        """
+        model, anchor, s = self.model, self.anchor, self.schedule
+        runs = anchor.shape[0]
+        draws = max(math.ceil(pairs / s.localise - 1e-6), pairs)   # 1e-6: 1500 / 0.3 is 5000.000000000001
+
+        def simulate(idx):
+            parents = torch.randint(anchor.shape[1], (idx.numel(), draws), generator=g)
+            x = anchor[idx][torch.arange(idx.numel())[:, None], parents]
+            for u in self.inputs:
+                x = model.propagate(x, None if u is None else u[idx], g)
+            return x, model.observe(x, g)
+
+        def nearest(x, yy, idx):
+            dist = ((yy - y[idx].to(yy)[:, None]) / scale[idx]).norm(dim=-1)
+            keep = torch.topk(dist, pairs, dim=1, largest=False, sorted=False).indices
+            return _take(x, keep), _take(yy, keep)
+
+        every = torch.arange(runs)
+        x, yy = simulate(every)
+        scale = yy.std(1, keepdim=True).clamp_min(1e-12)
+        x, yy = nearest(x, yy, every)
+        done = torch.full((runs,), draws)
+        for _ in range(LOCALISE_ROUNDS - 1):
+            below = (yy < y.to(yy)[:, None]).double().mean(1)
+            short = torch.nonzero((torch.minimum(below, 1 - below) < s.localise_side).any(-1)).flatten()
+            if short.numel() == 0:
+                break
+            xn, yn = simulate(short)
+            x[short], yy[short] = nearest(torch.cat([x[short], xn], 1), torch.cat([yy[short], yn], 1), short)
+            done[short] += draws
+        self.simulations += int(done.sum()) / runs
+        self.redrawn += int((done > draws).sum())
+        return x, yy
 
     def update(self, y):
         s, model = self.schedule, self.model
@@ -98,10 +189,9 @@ class OTFilter(ParticleFilter):
                                                   int(torch.randint(2 ** 31, (), generator=g)), self.device,
                                                   cond_dim=model.obs_dim, runs=runs,
                                                   standardise_state=s.recentre, affine_part=s.gaussian_part)
-        # each particle with obs_per_particle independent observations: with one, phi can fit the
-        # particular noise draws of the pairs and the map over-contracts the particles
-        x = self.x.repeat_interleave(s.obs_per_particle, dim=1)
-        yy = model.observe(x, g)
+        # obs_per_particle readings per particle: with one, phi can fit the particular noise draws
+        # of the pairs and the map over-contracts the particles
+        x, yy, moving = self.training_pairs(y, g)
         if s.gaussian_part:
             gauss = gaussian_conditional_map(model.manifold, x.to(self.device), yy.to(self.device))
             for net in (self.phi, self.field):
@@ -110,7 +200,7 @@ class OTFilter(ParticleFilter):
             for net in (self.phi, self.field):
                 net.standardise_condition(yy.to(self.device))
                 if s.recentre:
-                    net.standardise_state(self.x.to(self.device))
+                    net.standardise_state(moving.to(self.device))
         perm = torch.argsort(torch.rand(x.shape[:2], generator=g), dim=1)  # one permutation per run
         q_cond = torch.gather(yy, 1, perm.unsqueeze(-1).expand_as(yy))
         dev = self.device
@@ -125,11 +215,12 @@ class OTFilter(ParticleFilter):
         with quiet("otm.transport.trainer"):
             trainer.fit(data, progress=False)
         if s.gaussian_part:
-            self.check_correction(trainer, g)
-        self.x = ConditionalMap.from_trainer(trainer).apply(self.x.to(dev), y.to(dev)).to(self.x.device)
+            self.check_correction(trainer, g, moving)
+        self.x = ConditionalMap.from_trainer(trainer).apply(moving.to(dev), y.to(dev)).to(self.x.device)
+        self.anchor, self.inputs = self.x, []
         self.updates += 1
 
-    def check_correction(self, trainer, generator) -> None:
+    def check_correction(self, trainer, generator, x) -> None:
         """Keep each run's learned correction only where it beats the Gaussian map alone on held-out pairs.
 
         Fresh pairs: joint (x, y) and independent (x, y~) with y~ permuted; the energy distance between
@@ -139,10 +230,13 @@ class OTFilter(ParticleFilter):
         update warm-starts that run from the Gaussian saddle point.
         """
         model, m, dev = self.model, self.model.manifold, self.device
-        x = self.x
-        y_joint = model.observe(x, generator)
         perm = torch.argsort(torch.rand(x.shape[:2], generator=generator), dim=1)
-        y_ind = torch.gather(model.observe(x, generator), 1, perm.unsqueeze(-1).expand_as(y_joint))
+        if self.localised:   # held-out localised pairs: their readings, permuted, are independent of x
+            x, y_joint = self.held_out
+            y_ind = torch.gather(y_joint, 1, perm.unsqueeze(-1).expand_as(y_joint))
+        else:
+            y_joint = model.observe(x, generator)
+            y_ind = torch.gather(model.observe(x, generator), 1, perm.unsqueeze(-1).expand_as(y_joint))
         x, y_joint, y_ind = x.to(dev), y_joint.to(dev), y_ind.to(dev)
         _, field = trainer.eval_networks
         with torch.no_grad():
@@ -165,6 +259,11 @@ class OTFilter(ParticleFilter):
     @property
     def diagnostics(self):
         out = {"updates": self.updates}
+        if self.localised:
+            # prior draws simulated per run (state and reading) over all updates, and the (update, run)
+            # pairs that drew again because the observation lay in the tail of the first draws' readings
+            out["localise_simulations"] = self.simulations
+            out["localise_redrawn"] = self.redrawn
         if self.checked:
             # the share of (update, run) pairs whose learned correction lost to the Gaussian map
             out["gaussian_kept"] = self.dropped / self.checked

@@ -5,3 +5,5 @@
 defaults:
   - override /model: s1_dynamic
 title: "Fig. OT-FPF-SO2-dynamic"
+filter:
+  localise: 1.0         # the paper's filter: each map trained on the particles themselves

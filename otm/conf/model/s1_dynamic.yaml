@@ -17,6 +17,7 @@ model:
   y: null                # must be null: every simulation draws its own truth and observations
 filter:
   particles: 1000        # particles of each filter (the OT map trains on them at every step)
+  localise: 0.2          # train each step's map on prior draws whose reading is among the 20% nearest y (docs/filter-seeds.md)
   u_assumed:             # the velocity the filters assume, one setup per entry (all run, same truths)
     known: ${model.u_true}
     unknown: 0.0
