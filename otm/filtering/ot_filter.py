@@ -230,12 +230,13 @@ class OTFilter(ParticleFilter):
         update warm-starts that run from the Gaussian saddle point.
         """
         model, m, dev = self.model, self.model.manifold, self.device
-        perm = torch.argsort(torch.rand(x.shape[:2], generator=generator), dim=1)
         if self.localised:   # held-out localised pairs: their readings, permuted, are independent of x
             x, y_joint = self.held_out
+            perm = torch.argsort(torch.rand(x.shape[:2], generator=generator), dim=1)
             y_ind = torch.gather(y_joint, 1, perm.unsqueeze(-1).expand_as(y_joint))
         else:
             y_joint = model.observe(x, generator)
+            perm = torch.argsort(torch.rand(x.shape[:2], generator=generator), dim=1)
             y_ind = torch.gather(model.observe(x, generator), 1, perm.unsqueeze(-1).expand_as(y_joint))
         x, y_joint, y_ind = x.to(dev), y_joint.to(dev), y_ind.to(dev)
         _, field = trainer.eval_networks
