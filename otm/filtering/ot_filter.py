@@ -116,24 +116,26 @@ class OTFilter(ParticleFilter):
         super().predict(u)
 
     def training_pairs(self, y, g):
-        """(states, readings) of the training pairs (K, n obs_per_particle, ...) and the particles to move.
+        """(states, readings) of the training pairs (K, n obs_per_particle, ...), the particles to move,
+        and the Gaussian check's held-out (states, readings); readings None: the check draws them.
 
         Whole prior: every particle with ``obs_per_particle`` independent readings, moving the
         particles themselves. Localised: :meth:`localised_pairs`, in random order, moving the
-        first n of them; a further n held out pair the Gaussian check (``gaussian_part``).
+        first n of them; a further n held out for the Gaussian check (``gaussian_part``).
         """
         s, model = self.schedule, self.model
         if not self.localised:
             x = self.x.repeat_interleave(s.obs_per_particle, dim=1)
-            return x, model.observe(x, g), self.x
+            return x, model.observe(x, g), self.x, (self.x, None)
         pairs = self.n * s.obs_per_particle + (self.n if s.gaussian_part else 0)
         x, yy = self.localised_pairs(y, pairs, g)
         order = torch.argsort(torch.rand(x.shape[:2], generator=g), dim=1)
         x, yy = _take(x, order), _take(yy, order)
+        held_out = None
         if s.gaussian_part:
-            self.held_out = (x[:, -self.n:], yy[:, -self.n:])
+            held_out = (x[:, -self.n:], yy[:, -self.n:])
             x, yy = x[:, :-self.n], yy[:, :-self.n]
-        return x, yy, x[:, :self.n]
+        return x, yy, x[:, :self.n], held_out
 
     def localised_pairs(self, y, pairs: int, g):
         """The ``pairs`` prior draws (state, reading) per run whose readings lie nearest y.
@@ -191,7 +193,7 @@ class OTFilter(ParticleFilter):
                                                   standardise_state=s.recentre, affine_part=s.gaussian_part)
         # obs_per_particle readings per particle: with one, phi can fit the particular noise draws
         # of the pairs and the map over-contracts the particles
-        x, yy, moving = self.training_pairs(y, g)
+        x, yy, moving, held_out = self.training_pairs(y, g)
         if s.gaussian_part:
             gauss = gaussian_conditional_map(model.manifold, x.to(self.device), yy.to(self.device))
             for net in (self.phi, self.field):
@@ -215,12 +217,12 @@ class OTFilter(ParticleFilter):
         with quiet("otm.transport.trainer"):
             trainer.fit(data, progress=False)
         if s.gaussian_part:
-            self.check_correction(trainer, g, moving)
+            self.check_correction(trainer, g, *held_out)
         self.x = ConditionalMap.from_trainer(trainer).apply(moving.to(dev), y.to(dev)).to(self.x.device)
         self.anchor, self.inputs = self.x, []
         self.updates += 1
 
-    def check_correction(self, trainer, generator, x) -> None:
+    def check_correction(self, trainer, generator, x, y_joint=None) -> None:
         """Keep each run's learned correction only where it beats the Gaussian map alone on held-out pairs.
 
         Fresh pairs: joint (x, y) and independent (x, y~) with y~ permuted; the energy distance between
@@ -230,14 +232,10 @@ class OTFilter(ParticleFilter):
         update warm-starts that run from the Gaussian saddle point.
         """
         model, m, dev = self.model, self.model.manifold, self.device
-        if self.localised:   # held-out localised pairs: their readings, permuted, are independent of x
-            x, y_joint = self.held_out
-            perm = torch.argsort(torch.rand(x.shape[:2], generator=generator), dim=1)
-            y_ind = torch.gather(y_joint, 1, perm.unsqueeze(-1).expand_as(y_joint))
-        else:
-            y_joint = model.observe(x, generator)
-            perm = torch.argsort(torch.rand(x.shape[:2], generator=generator), dim=1)
-            y_ind = torch.gather(model.observe(x, generator), 1, perm.unsqueeze(-1).expand_as(y_joint))
+        given = y_joint is not None   # held-out localised pairs: their readings, permuted, are independent of x
+        y_joint = y_joint if given else model.observe(x, generator)
+        perm = torch.argsort(torch.rand(x.shape[:2], generator=generator), dim=1)
+        y_ind = _take(y_joint if given else model.observe(x, generator), perm)
         x, y_joint, y_ind = x.to(dev), y_joint.to(dev), y_ind.to(dev)
         _, field = trainer.eval_networks
         with torch.no_grad():
