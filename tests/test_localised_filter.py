@@ -23,7 +23,8 @@ def test_localised_pairs_keep_the_conditional_of_the_state_given_the_reading():
     f.predict(u)
     f.predict(u)
     y = torch.tensor([[0.9, -0.5], [1.5, 0.4], [-0.5, 0.0]])
-    x, yy, moving = f.training_pairs(y, G().manual_seed(1))
+    x, yy, moving, held_out = f.training_pairs(y, G().manual_seed(1))
+    assert held_out is None   # no Gaussian part, no held-out pairs
     assert x.shape == (3, 40_000, 2) and yy.shape == (3, 40_000, 2) and moving.shape == (3, 4000, 2)
     assert torch.equal(moving, x[:, :4000])
     # 20% of 200 000 draws per run kept, more drawn where the nearest leave < 25% on one side of y
