@@ -356,6 +356,10 @@ class SequentialSettings:
                                    "states: a prior already moved towards the posterior, with the same posterior "
                                    "(about n / localise simulations per n pairs; dynamic: prior draws propagated "
                                    "from the last update's particles); 1: the whole prior (the paper's)")
+    fresh_draws: bool = setting(False, "dynamic: train each update's map on fresh draws of the filter's prior (a random "
+                                       "particle of the last update propagated through the inputs since, one reading "
+                                       "each) and move n of them, instead of the particles with obs_per_particle "
+                                       "readings each; always so with localise < 1")
     localise_side: float = setting(0.25, "dynamic, with localise < 1: a run whose kept readings leave less than this "
                                          "share on one side of the measurement (in any component) draws again, "
                                          "keeping the nearest of all its draws, so the map need not extrapolate "
@@ -383,6 +387,9 @@ class SequentialSettings:
     gaussian_part: bool = setting(False, "dynamic: the OT filter's U is the Gaussian OT map of each update's "
                                          "particles and simulated observations (fitted in closed form) plus "
                                          "the network, which learns what the Gaussian map misses")
+    innovation: bool = setting(False, "dynamic: the OT filter's networks also read the innovation y - h(x) of each "
+                                      "point (h: the model's noiseless reading; the EnKF's term), so a map near the "
+                                      "posterior is close to linear in what they read")
 
     def check(self, prefix: str = "filter", dynamic: bool = False) -> None:
         k = lambda name: _key(prefix, name)  # noqa: E731
@@ -416,6 +423,8 @@ class SequentialSettings:
         check_int(k("obs_per_particle"), self.obs_per_particle, 1)
         require(isinstance(self.recentre, bool), k("recentre"), self.recentre, "must be true or false")
         require(isinstance(self.gaussian_part, bool), k("gaussian_part"), self.gaussian_part, "must be true or false")
+        require(isinstance(self.fresh_draws, bool), k("fresh_draws"), self.fresh_draws, "must be true or false")
+        require(isinstance(self.innovation, bool), k("innovation"), self.innovation, "must be true or false")
         require(isinstance(self.ed_ticks, (list, tuple)) and all(_is_int(t) and t >= 1 for t in self.ed_ticks),
                 k("ed_ticks"), self.ed_ticks, "a list of ticks >= 1")
 
@@ -524,7 +533,9 @@ class FilterConfig(_ProblemSettings):
         self.model.check("model", manifold=self.manifold)
         self.filter.check("filter", dynamic=self.dynamic)
         if self.dynamic:
-            _check_batches(self.optimizer, self.filter.particles, "filter.particles")
+            # each update trains on particles x obs_per_particle pairs
+            _check_batches(self.optimizer, self.filter.particles * self.filter.obs_per_particle,
+                           "filter.particles x filter.obs_per_particle")
         else:
             self.data.check("data")
             _check_batches(self.optimizer, self.data.n_train, "data.n_train")

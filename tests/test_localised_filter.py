@@ -6,6 +6,7 @@ from __future__ import annotations
 import torch
 
 from otm.filtering import make_filters, run_filters
+from otm.filtering.model import StateSpaceModel
 from tests.test_user_model import Q_STD, R_STD, RandomWalk, kalman_means
 
 G = torch.Generator
@@ -65,3 +66,48 @@ def test_the_localised_ot_filter_tracks_the_kalman_posterior_with_measurements_e
     # the particles spread as the posterior does (per axis sd sqrt(p R^2 / (p + R^2)) in steady state)
     sd = float(filters["ot"].x.double().std(1).mean())
     assert 0.5 * post_sd / 2 ** 0.5 < sd < 1.5 * post_sd / 2 ** 0.5, (sd, post_sd)
+
+
+def test_fresh_draws_are_new_prior_states_each_with_its_own_reading():
+    """filter.fresh_draws (localise 1): every pair is a fresh prior draw, two ticks from 4000 particles at 0,
+    so N(u1 + u2, 2 Q^2) per axis, read once each (y - x ~ N(0, R^2)); none is a repeated particle."""
+    model = RandomWalk()
+    (f,) = make_filters(["ot"], particles=4000, schedule={"fresh_draws": True, "obs_per_particle": 5}).values()
+    f.model, f.generator = model, G().manual_seed(0)
+    f.x = f.anchor = torch.zeros(2, 4000, 2)
+    u = torch.tensor([[0.3, -0.1]]).expand(2, 2)
+    f.predict(u)
+    f.predict(u)
+    x, yy, moving, held_out = f.training_pairs(torch.zeros(2, 2), G().manual_seed(1))
+    assert x.shape == (2, 20_000, 2) and torch.equal(moving, x[:, :4000]) and held_out is None
+    assert f.simulations == 20_000
+    assert all(torch.unique(x[k], dim=0).shape[0] == 20_000 for k in range(2))
+    mean, var = x.double().mean(1), x.double().var(1)
+    assert torch.allclose(mean, 2 * u.double(), atol=4 * (2 * Q_STD ** 2 / 20_000) ** 0.5)
+    assert float((var / (2 * Q_STD ** 2) - 1).abs().max()) < 0.05
+    assert float(((yy - x).double().var(1) / R_STD ** 2 - 1).abs().max()) < 0.05
+
+
+def test_the_ot_filter_reading_the_innovation_tracks_the_kalman_posterior():
+    """filter.innovation: the networks also read y - h(x); with fresh draws too, the filter still tracks
+    the Kalman means of the random walk measured every second tick."""
+    model = RandomWalk()
+    sim = model.simulate(6, 8, G().manual_seed(1))
+    filters = make_filters(["ot", "iekf"], particles=300, optimizer={"iterations": 30},
+                           schedule={"iterations_first": 200, "obs_per_particle": 5, "innovation": True,
+                                     "fresh_draws": True})
+    out = run_filters(model, sim, filters)
+    gap = float((out.estimates["ot"].double() - kalman_means(sim)).norm(dim=-1)[:, 1:].square().mean().sqrt())
+    post_sd = float(out.sq_errors["iekf"]["sq_dist"].mean().sqrt())
+    assert gap < 0.5 * post_sd, (gap, post_sd)
+    # the first layer reads the point (2), the standardised reading (2) and the innovation (2)
+    assert filters["ot"].phi.body.weights[0].shape[1] == 6 == filters["ot"].field.body.weights[0].shape[1]
+
+
+def test_the_innovation_needs_a_reading_function():
+    class NoReading(RandomWalk):
+        h = StateSpaceModel.h
+
+    (f,) = make_filters(["ot"], schedule={"innovation": True}).values()
+    assert "filter.innovation" in f.supports(NoReading())
+    assert f.supports(RandomWalk()) is None

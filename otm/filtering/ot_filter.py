@@ -22,6 +22,7 @@ from dataclasses import replace
 import torch
 
 from otm.filtering.conditional import ConditionalMap
+from otm.filtering.model import StateSpaceModel
 from otm.filtering.sequential import ParticleFilter
 from otm.metrics import energy_distances
 from otm.networks import build_networks
@@ -99,9 +100,19 @@ class OTFilter(ParticleFilter):
         self.updates = self.dropped = self.checked = self.simulations = self.redrawn = 0
         self.anchor, self.inputs = None, []
 
+    def supports(self, model):
+        if self.schedule.innovation and type(model).h is StateSpaceModel.h:
+            return "filter.innovation needs the model's noiseless reading h (the networks read y - h(x))"
+        return None
+
     @property
     def localised(self) -> bool:
         return self.schedule.localise < 1.0
+
+    @property
+    def redraws(self) -> bool:
+        """Whether the training pairs are fresh prior draws (``fresh_draws`` or ``localise`` < 1)."""
+        return self.localised or self.schedule.fresh_draws
 
     def start(self, model, sim, generator, prior_generator=None):
         super().start(model, sim, generator, prior_generator)
@@ -110,8 +121,8 @@ class OTFilter(ParticleFilter):
         self.anchor, self.inputs = self.x, []
 
     def predict(self, u):
-        if self.localised:
-            # the last update's particles and the inputs since: the localised prior re-propagates them
+        if self.redraws:
+            # the last update's particles and the inputs since: fresh prior draws re-propagate them
             self.inputs.append(u)
         super().predict(u)
 
@@ -119,12 +130,13 @@ class OTFilter(ParticleFilter):
         """(states, readings) of the training pairs (K, n obs_per_particle, ...), the particles to move,
         and the Gaussian check's held-out (states, readings); readings None: the check draws them.
 
-        Whole prior: every particle with ``obs_per_particle`` independent readings, moving the
-        particles themselves. Localised: :meth:`localised_pairs`, in random order, moving the
-        first n of them; a further n held out for the Gaussian check (``gaussian_part``).
+        The particles: every particle with ``obs_per_particle`` independent readings, moving the
+        particles themselves. Fresh draws (``fresh_draws``, or ``localise`` < 1): :meth:`localised_pairs`,
+        in random order, moving the first n of them; a further n held out for the Gaussian check
+        (``gaussian_part``).
         """
         s, model = self.schedule, self.model
-        if not self.localised:
+        if not self.redraws:
             x = self.x.repeat_interleave(s.obs_per_particle, dim=1)
             return x, model.observe(x, g), self.x, (self.x, None)
         pairs = self.n * s.obs_per_particle + (self.n if s.gaussian_part else 0)
@@ -141,7 +153,8 @@ class OTFilter(ParticleFilter):
         """The ``pairs`` prior draws (state, reading) per run whose readings lie nearest y.
 
         ``pairs / localise`` draws per run, each a random particle of the last update propagated
-        through the inputs since and observed; distances in prior-predictive std units per component.
+        through the inputs since and observed (with ``localise`` = 1: ``pairs`` draws, all kept);
+        distances in prior-predictive std units per component.
         Where y lies in the tail of the readings, the nearest ones sit on one side of it and the map
         would have to extrapolate to y: such a run draws ``pairs / localise`` more, up to
         ``LOCALISE_ROUNDS`` times in all, keeping the nearest of everything drawn, until at least
@@ -166,6 +179,9 @@ class OTFilter(ParticleFilter):
 
         every = torch.arange(runs)
         x, yy = simulate(every)
+        if not self.localised:
+            self.simulations += draws
+            return x, yy
         scale = yy.std(1, keepdim=True).clamp_min(1e-12)
         x, yy = nearest(x, yy, every)
         done = torch.full((runs,), draws)
@@ -190,7 +206,8 @@ class OTFilter(ParticleFilter):
             self.phi, self.field = build_networks(model.manifold, self.network,
                                                   int(torch.randint(2 ** 31, (), generator=g)), self.device,
                                                   cond_dim=model.obs_dim, runs=runs,
-                                                  standardise_state=s.recentre, affine_part=s.gaussian_part)
+                                                  standardise_state=s.recentre, affine_part=s.gaussian_part,
+                                                  reading=model.h if s.innovation else None)
         # obs_per_particle readings per particle: with one, phi can fit the particular noise draws
         # of the pairs and the map over-contracts the particles
         x, yy, moving, held_out = self.training_pairs(y, g)
@@ -258,7 +275,7 @@ class OTFilter(ParticleFilter):
     @property
     def diagnostics(self):
         out = {"updates": self.updates}
-        if self.localised:
+        if self.redraws:
             # prior draws simulated per run (state and reading) over all updates, and the (update, run)
             # pairs that drew again because the observation lay in the tail of the first draws' readings
             out["localise_simulations"] = self.simulations

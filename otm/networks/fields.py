@@ -31,17 +31,21 @@ class _ManifoldNet(nn.Module):
     def __init__(self, manifold: Manifold, out_dim: int, cond_dim: int = 0, width: int = 32,
                  blocks: int = 2, activation: str = "celu", zero_init: bool = False,
                  input_gain: float = 1.0, runs: int = 1, standardise_state: bool = False,
-                 affine_part: bool = False):
+                 affine_part: bool = False, reading=None):
         super().__init__()
         self.manifold = manifold
         self.cond_dim = int(cond_dim)
+        # a conditional network may also read the innovation y - h(z) of its point (h: the model's
+        # noiseless reading): near the posterior the map is close to linear in it, as the EnKF's is
+        self.reading = reading if self.cond_dim else None
         self.standardises_state = bool(standardise_state)
         # a Gaussian OT map (affine in the manifold's chart at a base point) that a filter fits in
         # closed form at each update: phi and U each carry their part of it, and the networks, which
         # then read the whitened chart coordinates and start at 0, learn what it misses
         self.has_affine_part = bool(affine_part) and self.cond_dim > 0
         point_dim = manifold.tangent_dim if self.has_affine_part else manifold.embed_dim
-        self.body = ResidualMLP(point_dim + self.cond_dim, out_dim, width, blocks, activation,
+        in_dim = point_dim + self.cond_dim * (2 if self.reading is not None else 1)
+        self.body = ResidualMLP(in_dim, out_dim, width, blocks, activation,
                                 zero_init or self.has_affine_part, input_gain, runs)
         if self.has_affine_part:
             d, k = manifold.tangent_dim, int(runs)
@@ -174,8 +178,11 @@ class _ManifoldNet(nn.Module):
             shift, scale = self.cond_shift, self.cond_scale
             if len(lead) == 2:
                 shift, scale = shift[:, None], scale[:, None]
-            y = (y.reshape(*lead, self.cond_dim).to(x) - shift) / scale
-            x = torch.cat([x, y], dim=-1)
+            y = y.reshape(*lead, self.cond_dim).to(x)
+            parts = [x, (y - shift) / scale]
+            if self.reading is not None:
+                parts.append((y - self.reading(z).reshape(*lead, self.cond_dim).to(x)) / scale)
+            x = torch.cat(parts, dim=-1)
         return x
 
 

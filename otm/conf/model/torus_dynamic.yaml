@@ -23,9 +23,12 @@ manifold:
 filter:
   particles: 1000
   filters: [ot, sir, enkf, exact]
-  recentre: true         # the posteriors contract to ~0.05 rad per angle: standardise the maps on each step's particles
+  recentre: true         # the posteriors contract to ~0.2 rad per angle: standardise the maps on each step's particles
+  innovation: true       # the networks also read y - h(theta): near the posterior the map is close to linear in it
+  fresh_draws: true      # train on fresh prior draws, one reading each: at d = 16 the particles' own pairs
+                         # give a target of few distinct states (docs/scaling-filter.md)
   ed_ticks: [1, 5, 10, 20]
 optimizer:
-  iterations: 100        # training iterations at every later step (filter.iterations_first at the first)
+  iterations: 300        # training iterations at every later step (filter.iterations_first at the first)
   batch_size: 64
   ema_decay: 0.0
