@@ -371,8 +371,9 @@ class SequentialSettings:
     u_assumed: Dict[str, float] = setting({}, "dynamic: setup name -> the constant input the filters are told "
                                               "instead of the model's (one run of every filter per setup, same "
                                               "truths); empty: one setup with the model's own inputs")
-    iterations_first: int = setting(1000, "dynamic: training iterations at the first step (fresh networks); "
-                                          "later steps train optimizer.iterations")
+    iterations_first: int = setting(1000, "dynamic: training iterations at the first step (fresh networks), and at "
+                                          "every step without warm_start; warm-started steps train "
+                                          "optimizer.iterations")
     lr_warm: float = setting(2e-4, "dynamic: Adam's learning rate at the warm-started steps")
     warm_start: bool = setting(True, "dynamic: later steps start from the previous step's networks")
     obs_per_particle: int = setting(30, "dynamic: simulated observations per particle in each step's "
@@ -546,10 +547,25 @@ class FilterConfig(_ProblemSettings):
 COMMANDS: dict[str, type] = {"train": TrainConfig, "filter": FilterConfig}
 
 
-def register() -> None:
-    """Store the schemas in Hydra's ConfigStore (conf/<command>.yaml lists ``<command>_schema`` first)."""
-    from hydra.core.config_store import ConfigStore
+def per_dims(dim, per, base) -> int:
+    """``base`` for every ``per`` dimensions begun: base * ceil(dim / per), at least base.
 
+    A config's rule for a size that grows with the problem's dimension, as
+    ``${otm.per_dims:${model.dim},8,100}`` (100 for d <= 8, 200 for 9 <= d <= 16, ...).
+    """
+    for name, v in (("per", per), ("base", base)):
+        require(_is_int(v) and v >= 1, f"otm.per_dims {name}", v, "must be an integer >= 1")
+    # a bad dim gives base: the dimension's own key then fails its check, naming itself
+    return base * max(1, math.ceil(dim / per)) if _is_int(dim) else base
+
+
+def register() -> None:
+    """Store the schemas in Hydra's ConfigStore (conf/<command>.yaml lists ``<command>_schema`` first)
+    and the configs' resolvers (``otm.per_dims``)."""
+    from hydra.core.config_store import ConfigStore
+    from omegaconf import OmegaConf
+
+    OmegaConf.register_new_resolver("otm.per_dims", per_dims, replace=True)
     cs = ConfigStore.instance()
     for command, cls in COMMANDS.items():
         cs.store(name=f"{command}_schema", node=cls)

@@ -116,3 +116,18 @@ def test_otm_filter_runs_the_torus_model_and_writes_the_reference_metrics(tmp_pa
                            f"hydra.run.dir={tmp_path / 'bad2'}"], capture_output=True, text=True, timeout=120)
     assert grid.returncode != 0 and "model.exact.n_grid=1: must be >= 2" in grid.stderr
     assert not math.isnan(s["mse_time_avg"]["exact"])
+
+
+def test_the_iterations_rule_grows_with_the_dimension():
+    from omegaconf import OmegaConf
+
+    from otm.settings import ConfigError, per_dims
+
+    assert [per_dims(d, 8, 100) for d in (1, 8, 9, 16, 17)] == [100, 100, 200, 200, 300]
+    with pytest.raises(ConfigError, match="per"):
+        per_dims(8, 0, 100)
+    for d, want in ((8, 300), (16, 600)):
+        proc = subprocess.run([sys.executable, "-m", "otm", "filter", "model=torus_dynamic", f"model.dim={d}",
+                               "--cfg", "job", "--resolve"], capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        assert OmegaConf.create(proc.stdout).filter.iterations_first == want
