@@ -15,7 +15,7 @@ from otm.manifolds.se2 import compose, group_exp, inverse
 from otm.metrics import energy_distance, energy_distances
 from otm.networks import build_networks
 from otm.settings import NetworkSettings
-from tests.test_user_model import RandomWalk, kalman_means
+from tests.test_user_model import ot_gap_to_kalman
 
 G = torch.Generator
 
@@ -132,15 +132,7 @@ def test_batched_energy_distances_agree_with_the_single_run_metric():
 
 
 def test_the_ot_filter_with_its_gaussian_part_tracks_the_kalman_posterior():
-    model = RandomWalk()
-    sim = model.simulate(6, 8, G().manual_seed(1))
-    filters = make_filters(["ot", "iekf"], particles=300, optimizer={"iterations": 20},
-                           schedule={"iterations_first": 50, "obs_per_particle": 5, "gaussian_part": True,
-                                     "recentre": True})
-    out = run_filters(model, sim, filters)
-    exact = kalman_means(sim)
-    gap = float((out.estimates["ot"].double() - exact).norm(dim=-1)[:, 1:].square().mean().sqrt())
-    post_sd = float(out.sq_errors["iekf"]["sq_dist"].mean().sqrt())
+    gap, post_sd, out, _ = ot_gap_to_kalman(20, {"iterations_first": 50, "gaussian_part": True, "recentre": True})
     # as close as the EnKF: the Gaussian map is the exact update here, the network only adds noise
     assert gap < 0.25 * post_sd, (gap, post_sd)
     kept = out.diagnostics["ot"]["gaussian_kept"]

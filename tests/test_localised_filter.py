@@ -7,7 +7,7 @@ import torch
 
 from otm.filtering import make_filters, run_filters
 from otm.filtering.model import StateSpaceModel
-from tests.test_user_model import Q_STD, R_STD, RandomWalk, kalman_means
+from tests.test_user_model import Q_STD, R_STD, RandomWalk, kalman_means, ot_gap_to_kalman
 
 G = torch.Generator
 
@@ -91,14 +91,7 @@ def test_fresh_draws_are_new_prior_states_each_with_its_own_reading():
 def test_the_ot_filter_reading_the_innovation_tracks_the_kalman_posterior():
     """filter.innovation: the networks also read y - h(x); with fresh draws too, the filter still tracks
     the Kalman means of the random walk measured every second tick."""
-    model = RandomWalk()
-    sim = model.simulate(6, 8, G().manual_seed(1))
-    filters = make_filters(["ot", "iekf"], particles=300, optimizer={"iterations": 30},
-                           schedule={"iterations_first": 200, "obs_per_particle": 5, "innovation": True,
-                                     "fresh_draws": True})
-    out = run_filters(model, sim, filters)
-    gap = float((out.estimates["ot"].double() - kalman_means(sim)).norm(dim=-1)[:, 1:].square().mean().sqrt())
-    post_sd = float(out.sq_errors["iekf"]["sq_dist"].mean().sqrt())
+    gap, post_sd, _, filters = ot_gap_to_kalman(30, {"iterations_first": 200, "innovation": True, "fresh_draws": True})
     assert gap < 0.5 * post_sd, (gap, post_sd)
     # the first layer reads the point (2), the standardised reading (2) and the innovation (2)
     assert filters["ot"].phi.body.weights[0].shape[1] == 6 == filters["ot"].field.body.weights[0].shape[1]

@@ -87,6 +87,18 @@ def kalman_means(sim: Simulation) -> torch.Tensor:
     return torch.stack(out, 1)
 
 
+def ot_gap_to_kalman(iterations: int, schedule: dict):
+    """The OT filter with ``schedule`` and the IEKF (the Kalman filter here) on 6 random walks of 8
+    ticks: (RMS gap of the OT means to the Kalman means, the posterior spread, the run, the filters)."""
+    model = RandomWalk()
+    sim = model.simulate(6, 8, torch.Generator().manual_seed(1))
+    filters = make_filters(["ot", "iekf"], particles=300, optimizer={"iterations": iterations},
+                           schedule={"obs_per_particle": 5, **schedule})
+    out = run_filters(model, sim, filters)
+    gap = float((out.estimates["ot"].double() - kalman_means(sim)).norm(dim=-1)[:, 1:].square().mean().sqrt())
+    return gap, float(out.sq_errors["iekf"]["sq_dist"].mean().sqrt()), out, filters
+
+
 def test_every_filter_runs_on_a_model_written_here_and_tracks_the_exact_posterior():
     torch.manual_seed(0)
     model = RandomWalk()
