@@ -167,7 +167,7 @@ class OTFilter(ParticleFilter):
 
         def simulate(idx):
             parents = torch.randint(anchor.shape[1], (idx.numel(), draws), generator=g)
-            x = anchor[idx][torch.arange(idx.numel())[:, None], parents]
+            x = _take(anchor[idx], parents)
             for u in self.inputs:
                 x = model.propagate(x, None if u is None else u[idx], g)
             return x, model.observe(x, g)
