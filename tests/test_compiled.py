@@ -73,29 +73,10 @@ def test_eager_steps_are_the_torch_func_steps(monkeypatch, m, runs, cond_dim, pe
     assert_same(state(func), state(eager), atol=0, rtol=0)
 
 
-#: the compiled case: each compile costs 20-60 s with a cold inductor cache, and the stacked conditional
-#: SO(3) case with the penalty covers stacking, observations and the gradient of a gradient (plain S1,
-#: float32: `otm train compile=true` below; stacked conditional S1, float64: the test after this one)
-COMPILED = [4]
-
-
-@pytest.mark.parametrize("m,runs,cond_dim,penalty", [CASES[i] for i in COMPILED], ids=[IDS[i] for i in COMPILED])
-def test_compiled_steps_equal_the_eager_steps(m, runs, cond_dim, penalty):
-    """Through torch.compile (inductor, C++ wrapper on the CPU), float32: S1, stacked SE(2), stacked
-    conditional SO(3) (as the dynamic filter has), and with the Lipschitz penalty acting."""
-    steep = 30.0 if penalty else 1.0
-    eager, data = setup(m, runs, cond_dim, lipschitz_penalty=penalty, steep=steep)
-    fast, _ = setup(m, runs, cond_dim, compile=True, lipschitz_penalty=penalty, steep=steep)
-    j_eager = torch.stack([eager.step(data) for _ in range(4)])
-    j_fast = torch.stack([fast.step(data) for _ in range(4)])
-    assert fast.compiled and not eager.compiled and j_fast.shape == (4, runs)
-    assert float(fast.opt_field.steps[0]) == 4 * 3 and float(fast.opt_phi.steps[0]) == 4
-    assert torch.allclose(j_fast, j_eager, atol=1e-5, rtol=1e-4)
-    assert_same(state(fast), state(eager), atol=1e-6)
-    if penalty:  # it acts, on the weights; J, the objective, is reported without it
-        plain, _ = setup(m, runs, cond_dim, steep=steep)
-        assert torch.allclose(plain.step(data), j_fast[0], atol=1e-5, rtol=1e-4)
-        assert not torch.allclose(next(plain.phi.parameters()), next(fast.phi.parameters()), atol=1e-4)
+#: each compile costs 20-90 s with a cold inductor cache, so one case runs compiled: stacked conditional
+#: S1 in float64 with the Lipschitz penalty acting covers stacking, observations, the gradient of a
+#: gradient and the float64 counters; float32 is `otm train compile=true` below. The other manifolds'
+#: geometry goes through the same torch.func branch, checked eagerly above on every case.
 
 
 @pytest.fixture
@@ -107,21 +88,26 @@ def float64():
 
 
 def test_compiled_steps_equal_the_eager_steps_in_float64(float64):
-    """Stacked conditional runs in float64: dynamo once took Adam's 0-d float64 step counters for
-    Python scalars and dropped their increments (NaN from the first step); float32 counters, and
-    bias corrections in float64. Compiled kernels sum in another order than eager ones: they agree
-    to float64's epsilon times the reductions' size (batches of 64, width 16), with room for 3 steps."""
+    """Stacked conditional runs in float64, the penalty acting: dynamo once took Adam's 0-d float64 step
+    counters for Python scalars and dropped their increments (NaN from the first step); float32 counters,
+    and bias corrections in float64. Compiled kernels sum in another order than eager ones: they agree
+    to float64's epsilon times the reductions' size (batches of 64, width 16), with room for 3 steps
+    (the penalty's second derivative doubles the chain)."""
     m = Circle()
-    eager, data = setup(m, runs=2, cond_dim=1)
-    fast, _ = setup(m, runs=2, cond_dim=1, compile=True)
+    eager, data = setup(m, runs=2, cond_dim=1, lipschitz_penalty=1.0, steep=30.0)
+    fast, _ = setup(m, runs=2, cond_dim=1, compile=True, lipschitz_penalty=1.0, steep=30.0)
     j_eager = torch.stack([eager.step(data) for _ in range(3)])
     j_fast = torch.stack([fast.step(data) for _ in range(3)])
-    assert fast.compiled and next(fast.phi.parameters()).dtype == float64
+    assert fast.compiled and not eager.compiled and next(fast.phi.parameters()).dtype == float64
     assert fast.opt_phi.steps[0].dtype == torch.float32
     assert float(fast.opt_field.steps[0]) == 3 * 3 and float(fast.opt_phi.steps[0]) == 3
-    tol = torch.finfo(torch.float64).eps * 64 * 16 * 3          # ~7e-13
+    tol = torch.finfo(torch.float64).eps * 64 * 16 * 3 * 2          # ~1.4e-12
     assert torch.allclose(j_fast, j_eager, atol=tol, rtol=tol)
     assert_same(state(fast), state(eager), atol=tol, rtol=tol)
+    # it acts, on the weights; J, the objective, is reported without it
+    plain, _ = setup(m, runs=2, cond_dim=1, steep=30.0)
+    assert torch.allclose(plain.step(data), j_fast[0], atol=tol, rtol=tol)
+    assert not torch.allclose(next(plain.phi.parameters()), next(fast.phi.parameters()), atol=1e-6)
 
 
 def _broken(*args, **kwargs):

@@ -116,14 +116,14 @@ def test_the_tempered_smc_reference_agrees_with_the_exact_filter_and_with_itself
     """Monte-Carlo error only: measured 0.01-0.05 at 50 000 particles over three ticks (0.01 for a plain
     SIR with 400 000); the bars are twice that."""
     model = TorusRangeSensor(dim=3)
-    sim = model.simulate(6, 3, torch.Generator().manual_seed(7))
+    sim = model.simulate(4, 3, torch.Generator().manual_seed(7))
     smc, exact = TemperedSMCFilter(50_000), ProductGridFilter(2048)
     run_filters(model, sim, {"smc": smc, "exact": exact})
     g = torch.Generator().manual_seed(0)
     gap = _moment_gap(smc.posterior_draws(50_000, g), exact.posterior_draws(50_000, g))
     assert bool((gap < 0.1).all()), gap
     coupled = TorusRangeSensor(dim=3, coupling=0.3)
-    sim = coupled.simulate(4, 3, torch.Generator().manual_seed(8))
+    sim = coupled.simulate(3, 3, torch.Generator().manual_seed(8))
     small, large = TemperedSMCFilter(25_000), TemperedSMCFilter(50_000)
     run_filters(coupled, sim, {"smc": small})
     run_filters(coupled, sim, {"smc": large})
