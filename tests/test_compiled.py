@@ -73,10 +73,11 @@ def test_eager_steps_are_the_torch_func_steps(monkeypatch, m, runs, cond_dim, pe
     assert_same(state(func), state(eager), atol=0, rtol=0)
 
 
-#: each compile costs 20-90 s with a cold inductor cache, so one case runs compiled: stacked conditional
-#: S1 in float64 with the Lipschitz penalty acting covers stacking, observations, the gradient of a
-#: gradient and the float64 counters; float32 is `otm train compile=true` below. The other manifolds'
-#: geometry goes through the same torch.func branch, checked eagerly above on every case.
+#: an inductor compile costs 20-90 s with a cold cache, so one runs here: `otm train compile=true` below
+#: (float32, the shipped C++-wrapper path). The stacked conditional case in float64 with the penalty
+#: acting (stacking, observations, the gradient of a gradient, the float64 counters) is traced by dynamo
+#: and AOT autograd without inductor's code generation (backend aot_eager), where the float64 counters'
+#: bug lived. The other manifolds' geometry goes through the same torch.func branch, checked eagerly above.
 
 
 @pytest.fixture
@@ -87,12 +88,14 @@ def float64():
     torch.set_default_dtype(old)
 
 
-def test_compiled_steps_equal_the_eager_steps_in_float64(float64):
+def test_compiled_steps_equal_the_eager_steps_in_float64(float64, monkeypatch):
     """Stacked conditional runs in float64, the penalty acting: dynamo once took Adam's 0-d float64 step
     counters for Python scalars and dropped their increments (NaN from the first step); float32 counters,
     and bias corrections in float64. Compiled kernels sum in another order than eager ones: they agree
     to float64's epsilon times the reductions' size (batches of 64, width 16), with room for 3 steps
     (the penalty's second derivative doubles the chain)."""
+    monkeypatch.setattr(compiled, "BACKEND", "aot_eager")
+    monkeypatch.setattr(compiled, "_COMPILED", {})
     m = Circle()
     eager, data = setup(m, runs=2, cond_dim=1, lipschitz_penalty=1.0, steep=30.0)
     fast, _ = setup(m, runs=2, cond_dim=1, compile=True, lipschitz_penalty=1.0, steep=30.0)

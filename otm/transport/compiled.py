@@ -128,6 +128,8 @@ def resolve_compile(setting: bool | str, iterations: int) -> bool:
 
 
 _COMPILED: dict[str, tuple[Callable, Callable]] = {}
+#: torch.compile's backend for the steps (tests may trace with a lighter one)
+BACKEND = "inductor"
 
 
 def compiled_steps(device_type: str) -> tuple[Callable, Callable]:
@@ -140,7 +142,7 @@ def compiled_steps(device_type: str) -> tuple[Callable, Callable]:
     Python between kernels, which is most of what is left at this size.
     """
     if device_type not in _COMPILED:
-        options = {"cpp_wrapper": True} if device_type == "cpu" else None
-        _COMPILED[device_type] = tuple(torch.compile(fn, fullgraph=True, dynamic=False, options=options)
-                                       for fn in (u_step, phi_step))
+        options = {"cpp_wrapper": True} if device_type == "cpu" and BACKEND == "inductor" else None
+        _COMPILED[device_type] = tuple(torch.compile(fn, fullgraph=True, dynamic=False, backend=BACKEND,
+                                                     options=options) for fn in (u_step, phi_step))
     return _COMPILED[device_type]
