@@ -142,3 +142,19 @@ def test_the_exact_filter_is_calibrated_and_the_intervals_cover():
     assert bool((levels == 0).all()) or bool((levels > 0.9).all())
     lo, hi = bootstrap_ci(torch.arange(100.0))
     assert lo < 49.5 < hi and hi - lo < 15
+
+
+def test_snapshots_keep_a_bounded_subset_of_the_particles(monkeypatch):
+    """Figures' snapshots hold at most SNAPSHOT_POINTS of run 0's particles a tick (a random subset, the
+    same for every filter at a tick), so a SIR with millions of particles does not hold them at every tick."""
+    from otm.filtering import sequential
+    monkeypatch.setattr(sequential, "SNAPSHOT_POINTS", 50)
+    model = TorusRangeSensor(dim=2)
+    sim = model.simulate(2, 3, torch.Generator().manual_seed(3))
+    out = run_filters(model, sim, make_filters(["sir", "sir_always"], particles=400))
+    for name in ("sir", "sir_always"):
+        snaps = out.snapshots[name]
+        assert snaps.shape == (len(out.snapshot_ticks), 50, 2)
+        assert len({tuple(p.tolist()) for p in snaps[0]}) == 50     # tick 0: 50 distinct prior draws
+    small = run_filters(model, sim, make_filters(["sir"], particles=40))
+    assert small.snapshots["sir"].shape[1] == 40

@@ -157,6 +157,19 @@ class ParticleFilter(SequentialFilter):
         return self.x
 
 
+#: the most particles of run 0 a snapshot keeps (figures show densities; a million particles a tick
+#: would hold gigabytes the filters need)
+SNAPSHOT_POINTS = 20_000
+
+
+def _figure_points(points: torch.Tensor, tick: int) -> torch.Tensor:
+    """At most :data:`SNAPSHOT_POINTS` of a snapshot's points, a random subset fixed by the tick."""
+    if points.shape[0] <= SNAPSHOT_POINTS:
+        return points
+    keep = torch.randperm(points.shape[0], generator=torch.Generator().manual_seed(tick))[:SNAPSHOT_POINTS]
+    return points[keep.to(points.device)]
+
+
 @dataclass
 class FilterRun:
     """What :func:`run_filters` returns: per-tick squared errors and estimates, figures' snapshots, timings."""
@@ -251,7 +264,8 @@ class FilterLoop:
             self.seconds[name] += time.perf_counter() - t0
         self.tick = 0
         self.estimates = {k: [f.point().detach().cpu()] for k, f in filters.items()}
-        self.snapshots = {k: [f.snapshot()[0].detach().cpu()] if 0 in self.snap else [] for k, f in filters.items()}
+        self.snapshots = {k: [_figure_points(f.snapshot()[0].detach(), 0).cpu()] if 0 in self.snap else []
+                          for k, f in filters.items()}
         self.sq: dict[str, dict[str, list]] = {k: {} for k in filters}
         self.calib: dict[str, dict[str, list]] = {k: {} for k in filters}
         self.ref_ed: dict = {}
@@ -324,7 +338,7 @@ class FilterLoop:
                     self.calib[name].setdefault(c, []).append(v.detach().double().cpu())
             self.estimates[name].append(f.point().detach().cpu())
             if t in self.snap:
-                self.snapshots[name].append(f.snapshot()[0].detach().cpu())
+                self.snapshots[name].append(_figure_points(f.snapshot()[0].detach(), t).cpu())
         if t in self.ref_ticks:
             ed, floor = _reference_distances(model, self.filters, self.reference, self.ref_gen,
                                              self.reference_particles)

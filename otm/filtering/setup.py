@@ -18,6 +18,7 @@ import torch
 
 from otm.checks import ConfigError, is_number, require
 from otm.filtering.filters import build_filters
+from otm.filtering.sequential import SNAPSHOT_POINTS
 from otm.filtering.state_space import StateSpaceModel, build_model, model_settings
 from otm.networks import build_networks
 from otm.resources import check_memory
@@ -251,7 +252,7 @@ class FilterSetup:
             needs = [n for filt in filters.values() for n in filt.memory_needs(self.model, k)]
             point = 8 * max(1, math.prod(self.manifold.point_shape))
             # every tick's estimate and errors of each run, and (at most) run 0's particles at every tick
-            records = len(f.filters) * ticks * (k * (point + 8 * 4) + f.particles * point)
+            records = len(f.filters) * ticks * (k * (point + 8 * 4) + min(f.particles, SNAPSHOT_POINTS) * point)
             ed_n = min(f.particles, cfg.eval.ed_particles)
             evaluation = k * ed_n * pair * 4 + 8 * ed_n * ed_n * 2 if "exact" in f.filters else 0
             return [*needs, ("filter.steps", f.steps, records), ("eval.ed_particles", cfg.eval.ed_particles,
