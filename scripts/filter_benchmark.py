@@ -109,7 +109,7 @@ def run_seed(bench: Benchmark, label: str, overrides: list[str], seed: int, extr
     time and simulations."""
     filters = filters or bench.filters_for.get(label, bench.filters)
     reference = next((f for f in filters if f in ("exact", "smc_reference")), None)
-    tag = re.sub(r"[^A-Za-z0-9.]+", "", label.replace(",", "_")) + f"_seed{seed}"   # a folder name
+    tag = re.sub(r"[^A-Za-z0-9._]+", "", label.replace(",", "_")) + f"_seed{seed}"   # a folder name
     base = [f"model={bench.model}", f"seed={seed}", *overrides, *extra]
     t0 = time.perf_counter()
     main = run_filter([*base, f"filter.filters=[{','.join(filters)}]"], root / tag)

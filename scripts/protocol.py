@@ -73,40 +73,49 @@ def _finished(root: Path, prefix: str) -> int | None:
 
 
 def _probe_equal_time(base: list[str], n: int, ot_wall: float, steps: int, root: Path, tag: str, log,
-                      max_tries: int = 6) -> int:
+                      max_tries: int = 6) -> tuple[int, int]:
     """The SIR's N for OT's wall time, from a short probe at ``n`` (a tenth of the ticks, no evaluation):
     at millions of particles a tick costs more per particle than the linear estimate from N = 1000
-    says. A probe refused or killed for memory halves n."""
+    says. A probe refused or killed for memory halves n. Returns (N, how many times it halved)."""
     ticks = max(2, steps // 10)
-    for _ in range(max_tries):
+    for halved in range(max_tries):
         res = run_filter([*base, f"filter.particles={n}", "filter.filters=[sir]", f"filter.steps={ticks}",
                           "filter.ed_ticks=[]"], root / f"{tag}_sir_probe_{n}", log)
         if "error" not in res:
             setup = next(iter(res["setups"]))
             wall = res["setups"][setup]["compute"]["sir"]["wall_s_per_run"] * steps / ticks
-            return max(1, int(math.ceil(1.15 * n * ot_wall / max(wall, 1e-9))))
+            return max(1, int(math.ceil(1.15 * n * ot_wall / max(wall, 1e-9)))), halved
         if "memory" not in res.get("message", "") and res["error"] not in (-9, 137):
-            return n
+            return n, halved
         n //= 2
-    return n
+    return n, max_tries
 
 
 def run_equal_compute(base: list[str], metrics: dict, setup: str, steps: int, root: Path, tag: str,
                       extra_filters: tuple[str, ...] = (), log=print, max_tries: int = 6) -> dict[str, dict]:
     """The standard SIR at equal wall time and at equal simulations (each its own run of ``base`` with
     only that SIR, and ``extra_filters`` such as the reference): kind -> {"particles", "metrics",
-    "halved" (how many times memory halved it), "wall_ok" (its wall time >= OT's)}. The equal-time N
-    grows from the linear estimate until the SIR's wall time reaches the OT filter's."""
+    "halved" (how many times memory halved it or its probe), "wall_ok" (its wall time >= OT's)}. The
+    equal-time N grows from the linear estimate until the SIR's wall time reaches the OT filter's. The
+    halvings are kept beside a finished run (protocol.json), so a rerun that reuses it reports them."""
     want = equal_compute_particles(metrics, setup, steps)
     ot_wall, _ = ot_costs(metrics, setup)
     done = _finished(root, f"{tag}_sir_time_")
-    want["time"] = done or _probe_equal_time(base, want["time"], ot_wall, steps, root, tag, log)
+    probe_halved = 0
+    if done:
+        want["time"] = done
+    else:
+        want["time"], probe_halved = _probe_equal_time(base, want["time"], ot_wall, steps, root, tag, log)
     filters = f"filter.filters=[{','.join(('sir', *extra_filters))}]"
     out = {}
     for kind, n in want.items():
-        halved, res, wall = 0, None, float("nan")
+        halved, res, wall = probe_halved if kind == "time" else 0, None, float("nan")
         for _ in range(max_tries):
-            res = run_filter([*base, f"filter.particles={n}", filters], root / f"{tag}_sir_{kind}_{n}", log)
+            run_dir = root / f"{tag}_sir_{kind}_{n}"
+            kept = run_dir / "protocol.json"
+            if kept.is_file():
+                halved = max(halved, json.loads(kept.read_text())["halved"])
+            res = run_filter([*base, f"filter.particles={n}", filters], run_dir, log)
             if "error" in res:
                 # refused for memory, or killed by the kernel's OOM killer (another job took the memory)
                 if "memory" not in res.get("message", "") and res["error"] not in (-9, 137):
@@ -117,6 +126,7 @@ def run_equal_compute(base: list[str], metrics: dict, setup: str, steps: int, ro
             wall = res["setups"][setup]["compute"]["sir"]["wall_s_per_run"]
             # within 5% of OT's time is its time (the timings' own scatter); a rerun keeps what it measured
             if kind != "time" or wall >= 0.95 * ot_wall or halved or done:
+                (run_dir / "protocol.json").write_text(json.dumps({"halved": halved}))
                 break
             n = int(math.ceil(n * 1.3 * ot_wall / max(wall, 1e-9)))   # short of OT's time: more particles
         out[kind] = {"particles": n, "metrics": res, "halved": halved, "wall_ok": bool(wall >= 0.95 * ot_wall)}
