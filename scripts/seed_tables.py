@@ -65,7 +65,9 @@ def write_docs_page(path: Path, title: str, intro: str, table_md: str, command: 
         return subprocess.run(["git", *args], capture_output=True, text=True).stdout.strip()
 
     commit = git("rev-parse", "--short", "HEAD") or "unknown"
-    dirty = " (with uncommitted changes)" if git("status", "--porcelain", "--untracked-files=no") else ""
+    # docs/ (this page, its figure, the other pages) does not change a number: only code makes a run dirty
+    dirty = " (with uncommitted changes)" if git("status", "--porcelain", "--untracked-files=no", "--", ".",
+                                                ":(exclude)docs") else ""
     page = [f"# {title}", "", intro, "",
             f"Written by `{command}` on {time.strftime('%Y-%m-%d %H:%M')}, commit {commit}{dirty}, "
             f"{os.cpu_count()} CPU cores, {wall_s / 60:.1f} min wall.", "", table_md]
