@@ -273,7 +273,7 @@ def main() -> None:
         print(f"note: seeds {tuned} are tuning seeds; the docs report evaluation seeds {bench.seeds}")
     root = a.out or Path("outputs/filter-benchmark") / a.benchmark / time.strftime("%Y-%m-%d_%H-%M-%S")
     root.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
+    t0, started = time.perf_counter(), time.time()
     configs = [c for c in bench.configs if a.configs is None or c[0] in a.configs]
     checks = {c[0]: c for c in bench.checks if a.configs is None or c[0] in a.configs}
     jobs = [(label, seed) for label, _ in configs for seed in seeds]
@@ -315,9 +315,13 @@ def main() -> None:
     summary = ["## Where the OT filter is the right choice, and where it is not", "",
                "From the rows below (value [95% interval]; \"ahead\" only where the intervals do not overlap):", "",
                *verdicts, ""]
+    runs = [d / "metrics.json" for d in root.iterdir() if (d / "metrics.json").is_file()]
+    reused = sum(f.stat().st_mtime < started for f in runs)
     md = "\n".join(summary + ["## The tables", ""] + sections) + (f"\nEvery cell: the value [95% bootstrap interval] over the simulations of seeds "
                                 f"{seeds} (evaluation seeds: no recipe was tuned on them). `{cmd}`; runs in "
-                                f"{root}, figure benchmark.png there.\n")
+                                f"{root}, figure benchmark.png there"
+                                + (f"; {reused} of its {len(runs)} runs were finished by earlier invocations "
+                                   f"and reused" if reused else "") + ".\n")
     (root / "benchmark.md").write_text(md)
     if panels:
         plot(bench, panels, seeds, root / "benchmark.png")
