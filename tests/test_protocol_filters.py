@@ -112,6 +112,7 @@ def _moment_gap(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return (torch.exp(1j * a.double()).mean(1) - torch.exp(1j * b.double()).mean(1)).abs().max(1).values
 
 
+@pytest.mark.slow
 def test_the_tempered_smc_reference_agrees_with_the_exact_filter_and_with_itself():
     """Monte-Carlo error only: measured 0.01-0.05 at 50 000 particles over three ticks (0.01 for a plain
     SIR with 400 000); the bars are twice that."""

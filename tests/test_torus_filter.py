@@ -63,6 +63,7 @@ def test_at_d_1_the_torus_model_simulates_the_s1_example():
     torch.testing.assert_close(a.observations, b.observations)
 
 
+@pytest.mark.slow
 def test_the_exact_filter_is_the_floor_and_sir_with_many_particles_reaches_it():
     # d = 2: SIR with 4000 particles is close to exact; the exact filter's MSE is the lowest
     model = TorusRangeSensor(dim=2)
