@@ -72,6 +72,12 @@ def _finished(root: Path, prefix: str) -> int | None:
     return max(ns) if ns else None
 
 
+def _out_of_memory(res: dict) -> bool:
+    """Whether a failed run was refused for memory, or killed by the kernel's OOM killer (another job
+    took the memory): a smaller N may run."""
+    return "memory" in res.get("message", "") or res["error"] in (-9, 137)
+
+
 def _probe_equal_time(base: list[str], n: int, ot_wall: float, steps: int, root: Path, tag: str, log,
                       max_tries: int = 6) -> tuple[int, int]:
     """The SIR's N for OT's wall time, from a short probe at ``n`` (a tenth of the ticks, no evaluation):
@@ -85,7 +91,7 @@ def _probe_equal_time(base: list[str], n: int, ot_wall: float, steps: int, root:
             setup = next(iter(res["setups"]))
             wall = res["setups"][setup]["compute"]["sir"]["wall_s_per_run"] * steps / ticks
             return max(1, int(math.ceil(1.15 * n * ot_wall / max(wall, 1e-9)))), halved
-        if "memory" not in res.get("message", "") and res["error"] not in (-9, 137):
+        if not _out_of_memory(res):
             return n, halved
         n //= 2
     return n, max_tries
@@ -117,8 +123,7 @@ def run_equal_compute(base: list[str], metrics: dict, setup: str, steps: int, ro
                 halved = max(halved, json.loads(kept.read_text())["halved"])
             res = run_filter([*base, f"filter.particles={n}", filters], run_dir, log)
             if "error" in res:
-                # refused for memory, or killed by the kernel's OOM killer (another job took the memory)
-                if "memory" not in res.get("message", "") and res["error"] not in (-9, 137):
+                if not _out_of_memory(res):
                     break
                 n //= 2
                 halved += 1
