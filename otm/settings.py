@@ -408,6 +408,8 @@ class RunSettings:
     resume: Optional[str] = setting(None, "a run folder to continue: resume=outputs/2026-12-14/10-00-00")
     force: bool = setting(False, "with resume=: evaluate a finished run again")
     checkpoint_every: int = setting(500, "outer iterations between checkpoints (0: only at the end)")
+    figures: bool = setting(True, "draw the run's figures; false: metrics, arrays and checkpoints only (sweeps, "
+                                  "benchmark runs)")
 
     def check_run(self) -> None:
         check_int("seed", self.seed)
@@ -418,6 +420,7 @@ class RunSettings:
                 "allowed: true, false, auto (compile runs of 2000 outer iterations or more)")
         check_int("checkpoint_every", self.checkpoint_every, 0)
         check_bool("force", self.force)
+        check_bool("figures", self.figures)
 
 
 def resolve_device(value: str) -> str:

@@ -60,7 +60,8 @@ DOCS_INTRO = (
 def run_one(case: str, seed: int, extra: list[str], root: Path) -> dict:
     slug = "".join(c if c.isalnum() else "_" for c in case).strip("_")
     run_dir = root / f"{slug}_s{seed}"
-    cmd = [sys.executable, "-m", "otm", "train", *CASES[case], f"seed={seed}", *extra, f"hydra.run.dir={run_dir}"]
+    cmd = [sys.executable, "-m", "otm", "train", *CASES[case], f"seed={seed}", "figures=false", *extra,
+           f"hydra.run.dir={run_dir}"]
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:

@@ -63,8 +63,8 @@ DOCS_INTRO = (
 def run_one(case: str, seed: int, extra: list[str], root: Path) -> dict:
     slug = "".join(c if c.isalnum() else "_" for c in case).strip("_")
     run_dir = root / f"{slug}_s{seed}"
-    cmd = [sys.executable, "-m", "otm", "filter", *CASES[case], f"seed={seed}", "eval.sir_budgets=true", *extra,
-           f"hydra.run.dir={run_dir}"]
+    cmd = [sys.executable, "-m", "otm", "filter", *CASES[case], f"seed={seed}", "eval.sir_budgets=true", "figures=false",
+           *extra, f"hydra.run.dir={run_dir}"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
         sys.stderr.write(proc.stderr[-2000:])

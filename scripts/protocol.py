@@ -40,7 +40,7 @@ def run_filter(args: list[str], run_dir: Path, log=print) -> dict:
     metrics = run_dir / "metrics.json"
     if metrics.is_file() and json.loads(metrics.read_text()).get("status") == "finished":
         return json.loads(metrics.read_text())
-    cmd = [sys.executable, "-m", "otm", "filter", *args, "threads=1", f"hydra.run.dir={run_dir}"]
+    cmd = [sys.executable, "-m", "otm", "filter", *args, "threads=1", "figures=false", f"hydra.run.dir={run_dir}"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
         last = (proc.stderr.strip().splitlines() or ["?"])[-1]

@@ -17,7 +17,7 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
 #: tiny sizes so a CLI run takes seconds; the paper's forward map only (the tests of the others name them)
 TINY = ["optimizer.iterations=20", "optimizer.log_every=5", "data.n_train=256", "optimizer.phi_batch_size=128",
         "eval.n=200", "eval.n_exact=200", "eval.n_reference=5000", "eval.repeats=2", "eval.trajectory_steps=5",
-        "map.empirical_samples=20000", "map.forward=gradient"]
+        "map.empirical_samples=20000", "map.forward=gradient", "figures=false"]
 
 
 def otm_cmd() -> list[str]:

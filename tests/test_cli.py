@@ -37,7 +37,8 @@ def test_train_help_and_cfg_job(workdir):
 @pytest.mark.parametrize("manifold", ["s1", "se2", "so3"])
 def test_train_writes_every_output(workdir, manifold):
     run_dir = workdir / "run"
-    run_otm(["train", f"manifold={manifold}", *TINY, "map.forward=auto", f"hydra.run.dir={run_dir}"], workdir)
+    run_otm(["train", f"manifold={manifold}", *TINY, "map.forward=auto", "figures=true", f"hydra.run.dir={run_dir}"],
+            workdir)
     for f in EXPECTED_FILES:
         assert (run_dir / f).is_file(), f
     assert list(run_dir.glob("*.png"))
@@ -69,6 +70,7 @@ def test_default_run_dir_is_timestamped(workdir):
     day, clock = dirs[0].parent.name, dirs[0].name
     time.strptime(f"{day} {clock}", "%Y-%m-%d %H-%M-%S")
     assert (dirs[0] / "metrics.json").is_file()
+    assert not list(dirs[0].glob("*.png"))  # TINY sets figures=false
 
 
 @pytest.mark.slow

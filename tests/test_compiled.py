@@ -152,7 +152,8 @@ def test_otm_train_compiled_equals_eager_and_auto_skips_short_runs(workdir):
     metrics = {}
     for setting in ("true", None):
         run_dir = workdir / str(setting)
-        extra = [f"compile={setting}"] if setting else []
+        # one residual block: the same kernels to generate, half the graph to compile
+        extra = ["network.blocks=1", *([f"compile={setting}"] if setting else [])]
         proc = run_otm(["train", *TINY, *extra, f"hydra.run.dir={run_dir}"], cwd=workdir)
         metrics[setting] = json.loads((run_dir / "metrics.json").read_text())
         assert ("training steps through torch.compile" in proc.stderr + proc.stdout) is (setting == "true")

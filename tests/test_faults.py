@@ -22,7 +22,7 @@ from conftest import TINY, otm_cmd, run_otm
 from otm.commands.rundir import LOCK, RunDir, claim_new
 
 FILTER_TINY = ["optimizer.iterations=20", "optimizer.log_every=5", "filter.particles=100", "data.n_train=256",
-               "eval.repeats=2", "eval.every=10", "model.exact.n_grid=200"]
+               "eval.repeats=2", "eval.every=10", "model.exact.n_grid=200", "figures=false"]
 
 
 def _one_error_line(proc) -> str:

@@ -17,7 +17,7 @@ from conftest import TINY, otm_cmd, run_otm
 pytestmark = pytest.mark.slow  # CLI runs (subprocesses); `make test-fast` skips them
 
 DYNAMIC = ["filter.simulations=2", "filter.steps=6", "filter.particles=100", "filter.iterations_first=40",
-           "optimizer.iterations=10", "compile=false"]
+           "optimizer.iterations=10", "compile=false", "figures=false"]
 
 
 def _one_error_line(proc: subprocess.CompletedProcess) -> str:
@@ -101,7 +101,7 @@ def test_a_run_killed_before_its_first_checkpoint_starts_afresh(workdir):
 
 def test_sigint_during_a_filter_run_resumes_at_the_tick_with_the_numbers_of_an_uninterrupted_run(workdir):
     args = ["filter", "model=s1_dynamic", "filter.simulations=2", "filter.steps=4", "filter.particles=100",
-            "filter.iterations_first=60", "optimizer.iterations=20", "compile=false"]
+            "filter.iterations_first=60", "optimizer.iterations=20", "compile=false", "figures=false"]
     full, cut = workdir / "full", workdir / "cut"
     run_otm([*args, f"hydra.run.dir={full}"], workdir)
     proc = subprocess.Popen([*otm_cmd(), *args, f"hydra.run.dir={cut}"], cwd=workdir,

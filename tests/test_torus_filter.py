@@ -99,7 +99,7 @@ def test_otm_filter_runs_the_torus_model_and_writes_the_reference_metrics(tmp_pa
     run = tmp_path / "run"
     cmd = [sys.executable, "-m", "otm", "filter", "model=torus_dynamic", "model.dim=3", "filter.simulations=2",
            "filter.steps=5", "filter.particles=100", "filter.iterations_first=20", "optimizer.iterations=5",
-           "filter.ed_ticks=[1,5,9]", f"hydra.run.dir={run}"]
+           "filter.ed_ticks=[1,5,9]", "figures=false", f"hydra.run.dir={run}"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     m = json.loads((run / "metrics.json").read_text())

@@ -58,9 +58,9 @@ def prepare(settings: FilterConfig):
 def execute(setup, run: RunDir, resume: bool = False) -> dict:
     """Run (or continue) the filtering example in ``run``; write its arrays, tables and figures there;
     return the numbers of metrics.json (the task writes it last)."""
-    from otm.plots import filter_figures
-
     cfg = setup.settings
+    if cfg.figures:
+        from otm.plots import filter_figures
     run.path.mkdir(parents=True, exist_ok=True)
     title = cfg.title
     if not cfg.dynamic:
@@ -69,18 +69,20 @@ def execute(setup, run: RunDir, resume: bool = False) -> dict:
         result = run_static(setup, run.checkpoint, resume)
         np.savez(run.file("posterior.npz"), **result.arrays)
         run.write_json(HISTORY, result.history)
-        filter_figures.static_figures(setup.model, run.path, result.arrays, result.modes, cfg.model, result.extra,
-                                      title)
+        if cfg.figures:
+            filter_figures.static_figures(setup.model, run.path, result.arrays, result.modes, cfg.model,
+                                          result.extra, title)
         return result.numbers
     from otm.filtering.dynamic import run_dynamic
 
     result = run_dynamic(setup, run.checkpoint, resume)
     np.savez(run.file("trajectories.npz"), **result.arrays)
     run.file("rmse.md").write_text(rmse_table(result.numbers, setup.model.error_labels))
-    title = title or cfg.model.name
-    filter_figures.plot_errors(run.path, np.arange(1, cfg.filter.steps + 1), result.rms_per_tick,
-                               setup.model.error_labels, title)
-    filter_figures.sequence_figures(setup.model, run.path, result.arrays, result.numbers["setups"], title)
+    if cfg.figures:
+        title = title or cfg.model.name
+        filter_figures.plot_errors(run.path, np.arange(1, cfg.filter.steps + 1), result.rms_per_tick,
+                                   setup.model.error_labels, title)
+        filter_figures.sequence_figures(setup.model, run.path, result.arrays, result.numbers["setups"], title)
     return result.numbers
 
 

@@ -36,12 +36,14 @@ def prepare(settings: TrainConfig):
 def execute(setup, run: RunDir, resume: bool = False) -> dict:
     """Train (or continue) in ``run``: checkpoint.pt, samples.npz, history.json, the plots; returns the
     numbers of metrics.json (the task writes it last, so a finished status means every file is there)."""
-    from otm.plots import plot_transport
     from otm.transport.pipeline import train_transport
 
     result = train_transport(setup, run.checkpoint, resume)
     np.savez(run.file("samples.npz"), **result.samples)
     run.write_json(HISTORY, result.history)
-    plot_transport(result.manifold, result.samples, run.path,
-                   title=setup.settings.title or f"OT on {type(result.manifold).__name__}")
+    if setup.settings.figures:
+        from otm.plots import plot_transport
+
+        plot_transport(result.manifold, result.samples, run.path,
+                       title=setup.settings.title or f"OT on {type(result.manifold).__name__}")
     return result.numbers
