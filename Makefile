@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
 .DEFAULT_GOAL := help
-.PHONY: help install train filter test test-fast bench accuracy filter-accuracy filter-seeds scaling-filter localization reproduce reproduce-quick config-reference clean
+.PHONY: help install train filter test test-fast bench accuracy map-benchmark filter-accuracy filter-seeds scaling-filter localization reproduce reproduce-quick config-reference clean
 
 help:  ## list the targets
 	@grep -E '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*## "}; {printf "  make %-16s %s\n", $$1, $$2}'
@@ -38,6 +38,9 @@ bench: $(STAMP)  ## training-loop speed against a plain eager loop, end-to-end t
 
 accuracy: $(STAMP)  ## docs/accuracy.md: 4 paper transport cases x 3 seeds (~10 min)
 	$(BIN)/python scripts/accuracy.py --docs docs/accuracy.md $(ARGS)
+
+map-benchmark: $(STAMP)  ## docs/map-benchmark.md: L2-UVP of every map against known optimal maps, 18 cases (~1 h)
+	$(BIN)/python scripts/map_benchmark.py --docs docs/map-benchmark.md $(ARGS)
 
 filter-accuracy: $(STAMP)  ## docs/filter-accuracy.md: static filters, evaluation seeds, SIR at equal compute
 	$(BIN)/python scripts/filter_accuracy.py --docs docs/filter-accuracy.md $(ARGS)

@@ -227,12 +227,12 @@ def _fit(manifold: Manifold, data: TrainData, cond, settings, network, seed: int
     if threads:
         torch.set_num_threads(threads)
     try:
-        trainer = build_trainer(manifold, network, settings, seed, torch.device(device), cond=cond,
-                                compile=compile)
-        dev = trainer.device
+        dev = torch.device(device)
         data = TrainData(p=data.p.to(dev), q=data.q.to(dev),
                          p_cond=None if data.p_cond is None else data.p_cond.to(dev),
                          q_cond=None if data.q_cond is None else data.q_cond.to(dev))
+        trainer = build_trainer(manifold, network, settings, seed, dev, cond=cond, compile=compile,
+                                data=data if cond is None else None)
         trainer.fit(data, progress=progress)
     finally:
         torch.set_num_threads(old)

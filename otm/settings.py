@@ -81,6 +81,15 @@ class DistributionSettings:
     target: Dict[str, Any] = setting({}, "Q: {kind, parameters}")
 
 
+#: `network.input_gain: auto` on manifolds of dimension 1 (the steep S1 maps of docs/recipe.md)
+AUTO_GAIN_ONE_DIM = 5.0
+
+
+def filter_network() -> "NetworkSettings":
+    """The filter's network defaults: input gain 5 on every manifold, as its recipes were measured."""
+    return NetworkSettings(input_gain=AUTO_GAIN_ONE_DIM)
+
+
 @dataclass
 class NetworkSettings:
     """The network group: phi and U share this residual body (embedding -> width -> blocks)."""
@@ -89,8 +98,24 @@ class NetworkSettings:
     blocks: int = setting(2, "residual blocks")
     activation: str = setting("celu", f"one of {', '.join(ACTIVATIONS)}")
     zero_init: bool = setting(False, "true: phi and U start at 0 (the identity map)")
-    input_gain: float = setting(5.0, "the embedding is multiplied by this before the first layer: lets phi "
-                                     "resolve steep maps (docs/recipe.md)")
+    input_gain: Any = setting("auto", "the embedding is multiplied by this before the first layer: a gain lets phi "
+                                      "resolve steep maps (docs/recipe.md), and past one dimension makes it "
+                                      "overfit (T^8: 6.6% L2-UVP at 5, 0.28% at 1, docs/map-benchmark.md); "
+                                      "auto: 5 on manifolds of dimension 1 (S1), 1 elsewhere")
+    entropic: Any = setting("auto", "transport maps (otm train, fit_transport): phi = the entropic c-transform of "
+                                    "the exact dual between the training samples (+ the network, "
+                                    "entropic_network), so T = exp(-grad phi) can jump where the optimal map "
+                                    "splits (otm/transport/entropic.py, docs/map-benchmark.md); true | false | "
+                                    "auto (on manifolds of dimension 1, S1, where the circle's exact solver gives "
+                                    "the dual of every sample). otm filter's conditional maps ignore it")
+    entropic_atoms: int = setting(2048, "off the circle: target atoms of the entropic part, that many target "
+                                        "training samples, each carrying the share of the samples nearest to it")
+    entropic_sources: int = setting(10_000, "off the circle: source training samples its LP balances the atoms on "
+                                            "(an exact LP of entropic_sources x entropic_atoms)")
+    entropic_eps: float = setting(16.0, "its eps, in units of the median gap between a source sample's best and "
+                                        "second-best atom score (the map blends ~sqrt of this many atoms)")
+    entropic_network: bool = setting(False, "with the entropic part, also train phi's network (from 0) on what the "
+                                            "part misses; false: phi is the part alone and only U trains")
 
     def check(self, prefix: str = "network") -> None:
         check_int(_key(prefix, "width"), self.width, 1)
@@ -98,12 +123,30 @@ class NetworkSettings:
         require(self.activation in ACTIVATIONS, _key(prefix, "activation"), self.activation,
                 f"allowed: {', '.join(ACTIVATIONS)}")
         check_bool(_key(prefix, "zero_init"), self.zero_init)
-        check_number(_key(prefix, "input_gain"), self.input_gain, positive=True)
+        if self.input_gain != "auto":
+            check_number(_key(prefix, "input_gain"), self.input_gain, positive=True,
+                         allowed="must be > 0 or auto (5 on dimension 1, 1 elsewhere)")
+        require(isinstance(self.entropic, bool) or self.entropic == "auto", _key(prefix, "entropic"), self.entropic,
+                "allowed: true, false, auto (on where the manifold has dimension 1)")
+        check_int(_key(prefix, "entropic_atoms"), self.entropic_atoms, 2)
+        check_int(_key(prefix, "entropic_sources"), self.entropic_sources, 2)
+        check_number(_key(prefix, "entropic_eps"), self.entropic_eps, positive=True)
+        check_bool(_key(prefix, "entropic_network"), self.entropic_network)
 
-    def body_kwargs(self) -> dict:
-        """Keyword arguments of the residual body shared by phi and U."""
+    def uses_entropic(self, tangent_dim: int) -> bool:
+        """Whether a transport potential on a manifold of this dimension gets the entropic part."""
+        return tangent_dim == 1 if self.entropic == "auto" else bool(self.entropic)
+
+    def gain(self, tangent_dim: int) -> float:
+        """The input gain on a manifold of this dimension (``auto``: 5 on dimension 1, 1 elsewhere)."""
+        if self.input_gain == "auto":
+            return AUTO_GAIN_ONE_DIM if tangent_dim == 1 else 1.0
+        return float(self.input_gain)
+
+    def body_kwargs(self, tangent_dim: int = 1) -> dict:
+        """Keyword arguments of the residual body shared by phi and U, on a manifold of this dimension."""
         return dict(width=self.width, blocks=self.blocks, activation=self.activation,
-                    zero_init=self.zero_init, input_gain=self.input_gain)
+                    zero_init=self.zero_init, input_gain=self.gain(tangent_dim))
 
 
 @dataclass
@@ -196,12 +239,15 @@ FORWARD_MAPS = ("auto", "gradient", "semi_discrete", "semi_discrete_refined", "e
 class MapSettings:
     """`otm train`'s forward map (otm.transport.semi_discrete; docs/accuracy.md measures them)."""
 
-    forward: str = setting("auto", "gradient: T = exp(-grad phi), the paper's; semi_discrete: the c-transform "
-                                   "argmin over target atoms, which can jump where the map splits; "
-                                   "semi_discrete_refined: moved off the atoms by Newton on U; empirical: the "
-                                   "exact optimal map between map.empirical_samples draws of P and Q, where the "
-                                   "manifold has a fast exact solver (otm.transport.exact_solvers: the circle); auto: of these, "
-                                   "the one with the lowest forward energy distance on held-out samples")
+    forward: str = setting("gradient", "gradient: T = exp(-grad phi), the paper's (the learned map; phi has an "
+                                       "entropic part where network.entropic puts one, docs/map-benchmark.md); "
+                                       "the estimators, kept as baselines: semi_discrete: the c-transform "
+                                       "argmin over target atoms, which can jump where the map splits; "
+                                       "semi_discrete_refined: moved off the atoms by Newton on U; empirical: "
+                                       "the exact optimal map between map.empirical_samples draws of P and Q, "
+                                       "where the manifold has a fast exact solver (otm.transport.exact_solvers: the circle); "
+                                       "auto: of all these, the one with the lowest forward energy distance on "
+                                       "held-out samples")
     atoms: int = setting(2048, "target training samples the semi-discrete map lands on (at most data.n_train)")
     sources: int = setting(8192, "source training samples its potential is balanced on, an exact LP of "
                                  "sources x atoms (at most data.n_train)")
@@ -479,7 +525,7 @@ class FilterConfig(RunSettings):
     that :func:`otm.filtering.model_settings` types by its ``kind``.
     """
 
-    network: NetworkSettings = field(default_factory=NetworkSettings)
+    network: NetworkSettings = field(default_factory=filter_network)
     data: DataSettings = field(default_factory=DataSettings)
     # untyped here: the model's YAML brings its kind's schema (or :func:`otm.filtering.model_settings` types it)
     model: Any = field(default_factory=dict, metadata={"schema": ModelSettings})

@@ -26,7 +26,7 @@ def test_train_help_and_cfg_job(workdir):
     out = run_otm(["train", "--help"], workdir).stdout
     assert "config groups" in out and "distribution" in out and "s1_mixture" in out
     # every key with its default and meaning, from otm/settings.py
-    for line in ["optimizer.iterations=8000", "data.n_train=100000", "eval.every=0", "network.input_gain=5.0"]:
+    for line in ["optimizer.iterations=8000", "data.n_train=100000", "eval.every=0", "network.input_gain=auto"]:
         assert line in out, line
     assert "model " not in out  # the filter's groups are not train's
     cfg = run_otm(["train", "--cfg", "job", "manifold=so3"], workdir).stdout

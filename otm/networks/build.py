@@ -20,7 +20,7 @@ def build_networks(manifold: Manifold, net: NetworkSettings, seed: int, device, 
     ``reading``: a model's noiseless reading h, so that both networks also read the innovation y - h(z).
     """
     torch.manual_seed(seed)
-    kw = net.body_kwargs()
+    kw = net.body_kwargs(manifold.tangent_dim)
     phi = Potential(manifold, cond_dim=cond_dim, runs=runs, standardise_state=standardise_state,
                     affine_part=affine_part, reading=reading, **kw).to(device)
     field = VectorField(manifold, cond_dim=cond_dim, runs=runs, standardise_state=standardise_state,

@@ -187,10 +187,29 @@ class _ManifoldNet(nn.Module):
 
 
 class Potential(_ManifoldNet):
-    """Scalar potential phi(z[, y])."""
+    """Scalar potential phi(z[, y]), optionally plus a fixed part (:meth:`set_fixed_part`)."""
 
     def __init__(self, manifold: Manifold, cond_dim: int = 0, **kw):
         super().__init__(manifold, 1, cond_dim, **kw)
+        #: a module z -> (...,) added to the network (otm.transport.entropic's c-transform), or None
+        self.fixed_part: nn.Module | None = None
+        #: False: phi is the fixed part alone, its network zero and not trained (the trainer skips phi-steps)
+        self.trains_network = True
+        #: True while the trainer's phi-step runs: the fixed part has no parameters, so the step's gradient
+        #: does not need it, and leaving it out spares its (points x atoms) work
+        self.network_only = False
+
+    def set_fixed_part(self, part: nn.Module, train_network: bool = True) -> None:
+        """phi = part + network from now on (an unconditional potential only). The network's output layer
+        is zeroed, so phi starts at the part; with ``train_network`` the trainer then trains the network on
+        what the part misses, without it phi stays the part."""
+        if self.cond_dim or self.has_affine_part:
+            raise ValueError("a fixed part needs an unconditional potential without a Gaussian part")
+        self.fixed_part = part
+        self.trains_network = bool(train_network)
+        with torch.no_grad():
+            self.body.weights[-1].zero_()
+            self.body.biases[-1].zero_()
 
     def output_scale(self, spread):
         # grad phi is a displacement: phi scales with the square of the spread
@@ -198,7 +217,8 @@ class Potential(_ManifoldNet):
 
     def forward(self, z, y=None):
         if not self.has_affine_part:
-            return self.scaled(self.body(self.features(z, y))).squeeze(-1)
+            out = self.scaled(self.body(self.features(z, y))).squeeze(-1)
+            return out if self.fixed_part is None or self.network_only else out + self.fixed_part(z)
         t = self.chart_terms(z, y)
         v, av = t["v"], _mv(t["a_inv"], t["v"])
         # the Gaussian map's potential on the target side: its stationarity condition

@@ -122,24 +122,11 @@ def _shift_objective(xs: np.ndarray, ys: np.ndarray) -> Callable[[float], float]
     return phi
 
 
-def circle_ot(source: np.ndarray, target: np.ndarray
-              ) -> tuple[float, Callable[[np.ndarray], np.ndarray]]:
-    """Exact OT on S1 for c = d^2/2 between the uniform empirical measures of two angle sets.
-
-    Returns ``(cost, map_fn)``: the optimal cost (half the squared W2 distance) and the
-    optimal map T(x) = G^{-1}(F(x) - alpha*) mod 2pi as a function of source angles.
-    ``map_fn`` uses the CDF / quantile interpolated linearly between the atoms' mid
-    ranks, so on the source atoms themselves (equal sizes, distinct angles) it returns
-    the optimal assignment, and on new points it is a continuous monotone map. Tied
-    source angles all go to one point. For unequal sizes a deterministic map cannot
-    split atoms, so its push-forward of the source sample only approximates the target.
-    """
-    xs = np.sort(_wrap(np.ravel(source)))
-    ys = np.sort(_wrap(np.ravel(target)))
+def circle_shift(xs: np.ndarray, ys: np.ndarray) -> tuple[float, float]:
+    """(alpha*, cost): the optimal shift of the lifted quantiles between sorted angle sets and the optimal
+    cost (half the squared W2 distance); for equal sizes n, alpha* = k / n and source rank i goes to target
+    rank (i - k) mod n."""
     n, m = len(xs), len(ys)
-    if n == 0 or m == 0:
-        raise ValueError(f"circle_ot needs non-empty samples, got {n} and {m} points")
-
     phi = _shift_objective(xs, ys)
     # phi is convex (Delon et al. 2010) and its minimiser lies in (-1, 1); the coarse scan
     # only guards the bracket, Brent does the work.
@@ -163,7 +150,27 @@ def circle_ot(source: np.ndarray, target: np.ndarray
     val, snapped = min(snaps)
     if val <= best + 1e-11 * max(1.0, abs(best)):
         alpha, best = snapped, val
-    cost = 0.5 * max(best, 0.0)
+    return alpha, 0.5 * max(best, 0.0)
+
+
+def circle_ot(source: np.ndarray, target: np.ndarray
+              ) -> tuple[float, Callable[[np.ndarray], np.ndarray]]:
+    """Exact OT on S1 for c = d^2/2 between the uniform empirical measures of two angle sets.
+
+    Returns ``(cost, map_fn)``: the optimal cost (half the squared W2 distance) and the
+    optimal map T(x) = G^{-1}(F(x) - alpha*) mod 2pi as a function of source angles.
+    ``map_fn`` uses the CDF / quantile interpolated linearly between the atoms' mid
+    ranks, so on the source atoms themselves (equal sizes, distinct angles) it returns
+    the optimal assignment, and on new points it is a continuous monotone map. Tied
+    source angles all go to one point. For unequal sizes a deterministic map cannot
+    split atoms, so its push-forward of the source sample only approximates the target.
+    """
+    xs = np.sort(_wrap(np.ravel(source)))
+    ys = np.sort(_wrap(np.ravel(target)))
+    n, m = len(xs), len(ys)
+    if n == 0 or m == 0:
+        raise ValueError(f"circle_ot needs non-empty samples, got {n} and {m} points")
+    alpha, cost = circle_shift(xs, ys)
 
     # periodic extensions for the interpolation through mid ranks (i + 1/2) / n
     xe = np.concatenate([[xs[-1] - TWO_PI], xs, [xs[0] + TWO_PI]])

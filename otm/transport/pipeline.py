@@ -23,6 +23,7 @@ from otm.resources import check_memory
 from otm.settings import ConfigError, MapSettings, NetworkSettings, OptimizerSettings, TrainConfig, resolve_device
 from otm.transport.checkpoint import restore_trainer
 from otm.transport.compiled import resolve_compile
+from otm.transport.entropic import fit_entropic_potential
 from otm.transport.evaluate import evaluate_transport
 from otm.transport.maps import TransportMap
 from otm.transport import exact_solvers
@@ -38,17 +39,23 @@ GRADIENT_KEYS = ("ed_forward_ratio", "cost_forward_ratio", "map_rms_forward", "l
 
 
 def build_trainer(manifold: Manifold, net: NetworkSettings, opt: OptimizerSettings, seed: int, device,
-                  cond: torch.Tensor | None = None, compile: bool = False) -> Trainer:
+                  cond: torch.Tensor | None = None, compile: bool = False, data: TrainData | None = None) -> Trainer:
     """Seeded phi and U on ``device`` and their :class:`Trainer` (`otm train` and :mod:`otm.api`).
 
     ``cond`` (n, m): training observations of a conditional map; the networks then read y in R^m,
     standardised by these observations' mean and std (set before the trainer copies them for averaging).
+    ``data``: the training samples of an unconditional map, from which phi's entropic part is fitted
+    where ``net.entropic`` asks for it (:mod:`otm.transport.entropic`).
     """
     cond_dim = 0 if cond is None else int(cond.shape[-1])
     phi, field = build_networks(manifold, net, seed, device, cond_dim=cond_dim)
     if cond is not None:
         for module in (phi, field):
             module.standardise_condition(cond.to(device))
+    elif data is not None and net.uses_entropic(manifold.tangent_dim):
+        phi.set_fixed_part(fit_entropic_potential(manifold, data.p, data.q, net.entropic_atoms,
+                                                  net.entropic_sources, net.entropic_eps).to(device),
+                           train_network=net.entropic_network)
     return Trainer(manifold, phi, field, opt, seed=seed, device=device, compile=compile)
 
 
@@ -97,12 +104,13 @@ class TransportSetup:
         s = self.settings
         if s.threads:
             torch.set_num_threads(s.threads)
-        trainer = build_trainer(self.manifold, s.network, s.optimizer, s.seed, self.device, compile=self.compile)
-        trainer.meta = {"manifold": self.manifold.name, "network": asdict(s.network),
-                        "embed_dim": self.manifold.embed_dim, "tangent_dim": self.manifold.tangent_dim}
         g = torch.Generator().manual_seed(s.seed)
         data = TrainData(p=self.source.sample(s.data.n_train, g).to(self.device),
                          q=self.target.sample(s.data.n_train, g).to(self.device))
+        trainer = build_trainer(self.manifold, s.network, s.optimizer, s.seed, self.device, compile=self.compile,
+                                data=data)
+        trainer.meta = {"manifold": self.manifold.name, "network": asdict(s.network),
+                        "embed_dim": self.manifold.embed_dim, "tangent_dim": self.manifold.tangent_dim}
         return trainer, data
 
     def held_out_score(self):
@@ -228,8 +236,8 @@ def train_transport(exp: TransportSetup | TrainConfig, checkpoint: Path | None =
             log.warning("the objective ended at %.3g, %.3gx the exact OT cost %.3g: the max-min game diverged and "
                         "the networks' maps (the backward map, the paper's forward map) are unreliable; "
                         "optimizer.lipschitz_penalty=1 bounds grad phi (docs/guide.md)", j, j / c, c)
-    log.info("energy distance / floor: forward %.2f, backward %.2f; cost / exact: forward %.3f, backward %.3f",
-             numbers["ed_forward_ratio"], numbers["ed_backward_ratio"], numbers["cost_forward_ratio"],
-             numbers["cost_backward_ratio"])
+    log.info("energy distance / floor: forward (%s map) %.2f, backward (exp(-U)) %.2f; cost / exact: forward %.3f, "
+             "backward %.3f", forward_map, numbers["ed_forward_ratio"], numbers["ed_backward_ratio"],
+             numbers["cost_forward_ratio"], numbers["cost_backward_ratio"])
     history = {"iteration": trainer.history.iterations, "objective": trainer.history.objective}
     return TransportResult(exp.manifold, numbers, samples, history)

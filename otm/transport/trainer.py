@@ -164,6 +164,9 @@ class Trainer:
         self._phi_params = {k: v.detach() for k, v in phi.named_parameters()}
         self._u_params = {k: v.detach() for k, v in field.named_parameters()}
         self._lr = torch.zeros((), device=self.device)
+        #: phi's fixed part (otm.transport.entropic), whose values on the source samples are cached per data set
+        self._fixed = getattr(phi, "fixed_part", None)
+        self._fixed_p: tuple[int, torch.Tensor] | None = None
         self._steps: tuple[Callable, Callable] = (u_step, phi_step)
         self._compiled = False
         #: steps (0: U, 1: phi) whose first compiled call is still to come (a failure there: eager)
@@ -274,18 +277,45 @@ class Trainer:
         # (compiled, the steps read the detached aliases; the flags change nothing)
         self.phi.requires_grad_(False)
         for i in range(s.inner_steps):
-            self._call(0, u_state, *self._batch(data.q, data.q_cond, inner_idx[i]))
+            inner = self._call(0, u_state, *self._batch(data.q, data.q_cond, inner_idx[i]))
         self.phi.requires_grad_(True)
         # phi sees one batch per outer iteration against U's inner_steps: a larger phi batch
         # lowers the noise of the potential (hence of T = exp(-grad phi)) at little cost
         b = s.phi_batch_size or s.batch_size
-        p, pc = self._batch(data.p, data.p_cond, self._indices(data.p.shape[1], b))
-        q, qc = self._batch(data.q, data.q_cond, self._indices(n_q, b))
-        value = self._call(1, self.opt_phi.tensors(), p, pc, q, qc)
+        p_idx = self._indices(data.p.shape[1], b)
+        if self._fixed is None:
+            p, pc = self._batch(data.p, data.p_cond, p_idx)
+            q, qc = self._batch(data.q, data.q_cond, self._indices(n_q, b))
+            value = self._call(1, self.opt_phi.tensors(), p, pc, q, qc)
+        else:
+            value = self._step_with_fixed_part(data, p_idx, n_q, b, inner)
         if self.ema is not None and self.iteration >= self._average_start:
             self.ema[0].update(self.phi)
             self.ema[1].update(self.field)
         return value.detach()
+
+    def _step_with_fixed_part(self, data: TrainData, p_idx: torch.Tensor, n_q: int, b: int,
+                              inner: torch.Tensor) -> torch.Tensor:
+        """The phi-step of a potential with a fixed part: the network alone is stepped (the part has no
+        parameters), or none is where phi is the part alone. Returns J estimated as E_P[phi] on the phi
+        batch (the part's values cached on the source samples) plus the last U-step's E_Q[c - phi(exp(-U))]."""
+        if self._fixed_p is None or self._fixed_p[0] != data.p.data_ptr():
+            with torch.no_grad():
+                values = torch.cat([self._fixed(chunk) for chunk in torch.split(data.p, 4096, dim=1)], dim=1)
+            self._fixed_p = (data.p.data_ptr(), values)
+        p, pc = self._batch(data.p, data.p_cond, p_idx)
+        fixed_p = self._fixed_p[1][self._rows, p_idx].mean(-1)
+        if not self.phi.trains_network:
+            return fixed_p + inner
+        q, qc = self._batch(data.q, data.q_cond, self._indices(n_q, b))
+        self.phi.network_only = True
+        try:
+            self._call(1, self.opt_phi.tensors(), p, pc, q, qc)
+        finally:
+            self.phi.network_only = False
+        with torch.no_grad():
+            network_p = self.phi.scaled(self.phi.body(self.phi.features(p, pc))).squeeze(-1).mean(-1)
+        return network_p + fixed_p + inner
 
     def _call(self, which: int, adam_state: tuple, *batch) -> torch.Tensor:
         """Run step ``which`` (0: U, 1: phi) on one batch; a compiled step failing its first call
