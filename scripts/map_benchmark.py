@@ -231,7 +231,11 @@ def main() -> None:
     print()
     print(bars(results))
     if args.docs:
-        cmd = " ".join(["python scripts/map_benchmark.py", *sys.argv[1:]])
+        argv = sys.argv[1:]
+        if "--json" in argv:  # where this run kept its raw results is not part of the command
+            i = argv.index("--json")
+            argv = argv[:i] + argv[i + 2:]
+        cmd = " ".join(["python scripts/map_benchmark.py", *argv])
         page = ["# Map error against known optimal maps (L2-UVP)", "",
                 f"Written by `{cmd}` on {datetime.now():%Y-%m-%d %H:%M}, commit {_commit()}, one torch thread, "
                 f"{(time.perf_counter() - t0) / 60:.1f} min wall.", "", __doc__.split("\n\n", 1)[1].strip(), "",
