@@ -106,8 +106,8 @@ class NetworkSettings:
                                     "the exact dual between the training samples (+ the network, "
                                     "entropic_network), so T = exp(-grad phi) can jump where the optimal map "
                                     "splits (otm/transport/entropic.py, docs/map-benchmark.md); true | false | "
-                                    "auto (on manifolds of dimension 1, S1, where the circle's exact solver gives "
-                                    "the dual of every sample). otm filter's conditional maps ignore it")
+                                    "auto (on S1: dimension 1 and a fast exact solver, whose plan gives the dual of "
+                                    "every sample). otm filter's conditional maps ignore it")
     entropic_atoms: int = setting(2048, "off the circle: target atoms of the entropic part, that many target "
                                         "training samples, each carrying the share of the samples nearest to it")
     entropic_sources: int = setting(10_000, "off the circle: source training samples its LP balances the atoms on "
@@ -127,15 +127,20 @@ class NetworkSettings:
             check_number(_key(prefix, "input_gain"), self.input_gain, positive=True,
                          allowed="must be > 0 or auto (5 on dimension 1, 1 elsewhere)")
         require(isinstance(self.entropic, bool) or self.entropic == "auto", _key(prefix, "entropic"), self.entropic,
-                "allowed: true, false, auto (on where the manifold has dimension 1)")
+                "allowed: true, false, auto (on S1)")
         check_int(_key(prefix, "entropic_atoms"), self.entropic_atoms, 2)
         check_int(_key(prefix, "entropic_sources"), self.entropic_sources, 2)
         check_number(_key(prefix, "entropic_eps"), self.entropic_eps, positive=True)
         check_bool(_key(prefix, "entropic_network"), self.entropic_network)
 
-    def uses_entropic(self, tangent_dim: int) -> bool:
-        """Whether a transport potential on a manifold of this dimension gets the entropic part."""
-        return tangent_dim == 1 if self.entropic == "auto" else bool(self.entropic)
+    def uses_entropic(self, manifold) -> bool:
+        """Whether a transport potential on ``manifold`` gets the entropic part (auto: on a manifold of
+        dimension 1 with a fast exact OT solver, the circle, whose plan gives the dual of every sample)."""
+        if self.entropic != "auto":
+            return bool(self.entropic)
+        from otm.exact_ot import exact_solver
+
+        return manifold.tangent_dim == 1 and exact_solver(manifold) is not None
 
     def gain(self, tangent_dim: int) -> float:
         """The input gain on a manifold of this dimension (``auto``: 5 on dimension 1, 1 elsewhere)."""

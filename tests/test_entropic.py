@@ -127,8 +127,11 @@ def test_fit_transport_with_the_entropic_part_follows_a_split():
 
 
 def test_entropic_settings_are_checked():
-    assert NetworkSettings().uses_entropic(1) and not NetworkSettings().uses_entropic(3)
-    assert NetworkSettings(entropic=True).uses_entropic(3)
+    from otm.manifolds import Euclidean
+
+    assert NetworkSettings().uses_entropic(Circle()) and not NetworkSettings().uses_entropic(SO3())
+    assert not NetworkSettings().uses_entropic(Euclidean(dim=1))  # no exact solver there: no dual of every sample
+    assert NetworkSettings(entropic=True).uses_entropic(SO3()) and not NetworkSettings(entropic=False).uses_entropic(Circle())
     for bad in ({"entropic": "yes"}, {"entropic_atoms": 1}, {"entropic_eps": 0.0}, {"entropic_network": 1}):
         with pytest.raises(ConfigError):
             NetworkSettings(**bad).check()

@@ -52,7 +52,7 @@ def build_trainer(manifold: Manifold, net: NetworkSettings, opt: OptimizerSettin
     if cond is not None:
         for module in (phi, field):
             module.standardise_condition(cond.to(device))
-    elif data is not None and net.uses_entropic(manifold.tangent_dim):
+    elif data is not None and net.uses_entropic(manifold):
         phi.set_fixed_part(fit_entropic_potential(manifold, data.p, data.q, net.entropic_atoms,
                                                   net.entropic_sources, net.entropic_eps).to(device),
                            train_network=net.entropic_network)
