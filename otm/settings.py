@@ -133,15 +133,6 @@ class NetworkSettings:
         check_number(_key(prefix, "entropic_eps"), self.entropic_eps, positive=True)
         check_bool(_key(prefix, "entropic_network"), self.entropic_network)
 
-    def uses_entropic(self, manifold) -> bool:
-        """Whether a transport potential on ``manifold`` gets the entropic part (auto: on a manifold of
-        dimension 1 with a fast exact OT solver, the circle, whose plan gives the dual of every sample)."""
-        if self.entropic != "auto":
-            return bool(self.entropic)
-        from otm.exact_ot import exact_solver
-
-        return manifold.tangent_dim == 1 and exact_solver(manifold) is not None
-
     def gain(self, tangent_dim: int) -> float:
         """The input gain on a manifold of this dimension (``auto``: 5 on dimension 1, 1 elsewhere)."""
         if self.input_gain == "auto":

@@ -14,7 +14,8 @@ from otm.api import fit_transport
 from otm.manifolds import SE2, SO3, Circle
 from otm.settings import ConfigError, NetworkSettings
 from otm.transport.exact_solvers import circle_ot
-from otm.transport.entropic import EntropicPotential, circle_dual, fit_entropic_potential, quantise, weighted_dual
+from otm.transport.entropic import (EntropicPotential, circle_dual, fit_entropic_potential, quantise, uses_entropic,
+                                    weighted_dual)
 from otm.transport.known_maps import CircleQuantileProblem, WrappedMixture, score_map
 
 
@@ -129,9 +130,9 @@ def test_fit_transport_with_the_entropic_part_follows_a_split():
 def test_entropic_settings_are_checked():
     from otm.manifolds import Euclidean
 
-    assert NetworkSettings().uses_entropic(Circle()) and not NetworkSettings().uses_entropic(SO3())
-    assert not NetworkSettings().uses_entropic(Euclidean(dim=1))  # no exact solver there: no dual of every sample
-    assert NetworkSettings(entropic=True).uses_entropic(SO3()) and not NetworkSettings(entropic=False).uses_entropic(Circle())
+    assert uses_entropic(NetworkSettings(), Circle()) and not uses_entropic(NetworkSettings(), SO3())
+    assert not uses_entropic(NetworkSettings(), Euclidean(dim=1))  # no exact solver there: no dual of every sample
+    assert uses_entropic(NetworkSettings(entropic=True), SO3()) and not uses_entropic(NetworkSettings(entropic=False), Circle())
     for bad in ({"entropic": "yes"}, {"entropic_atoms": 1}, {"entropic_eps": 0.0}, {"entropic_network": 1}):
         with pytest.raises(ConfigError):
             NetworkSettings(**bad).check()

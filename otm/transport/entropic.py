@@ -33,7 +33,7 @@ import ot
 import torch
 from torch import nn
 
-from otm.transport.exact_solvers import circle_shift
+from otm.transport.exact_solvers import circle_shift, exact_solver
 from otm.manifolds import Circle, Manifold
 
 log = logging.getLogger(__name__)
@@ -210,3 +210,12 @@ def _circle_potential(manifold: Circle, sources: torch.Tensor, targets: torch.Te
     log.info("entropic part: the exact circle dual of %d x %d samples, eps %.3g (%.3g x the median score gap), "
              "%.1f s", n, n, value, eps, time.perf_counter() - t0)
     return part.to(sources.device)
+
+
+def uses_entropic(network, manifold) -> bool:
+    """Whether a transport potential on ``manifold`` gets the entropic part, by ``network.entropic``
+    (auto: on a manifold of dimension 1 with a fast exact OT solver, the circle, whose plan gives the
+    dual of every sample)."""
+    if network.entropic != "auto":
+        return bool(network.entropic)
+    return manifold.tangent_dim == 1 and exact_solver(manifold) is not None

@@ -23,7 +23,7 @@ from otm.resources import check_memory
 from otm.settings import ConfigError, MapSettings, NetworkSettings, OptimizerSettings, TrainConfig, resolve_device
 from otm.transport.checkpoint import restore_trainer
 from otm.transport.compiled import resolve_compile
-from otm.transport.entropic import fit_entropic_potential
+from otm.transport.entropic import fit_entropic_potential, uses_entropic
 from otm.transport.evaluate import evaluate_transport
 from otm.transport.maps import TransportMap
 from otm.transport import exact_solvers
@@ -52,7 +52,7 @@ def build_trainer(manifold: Manifold, net: NetworkSettings, opt: OptimizerSettin
     if cond is not None:
         for module in (phi, field):
             module.standardise_condition(cond.to(device))
-    elif data is not None and net.uses_entropic(manifold):
+    elif data is not None and uses_entropic(net, manifold):
         phi.set_fixed_part(fit_entropic_potential(manifold, data.p, data.q, net.entropic_atoms,
                                                   net.entropic_sources, net.entropic_eps).to(device),
                            train_network=net.entropic_network)
