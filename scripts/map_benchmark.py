@@ -67,7 +67,7 @@ def run_case(name: str, seed: int, n_train: int, n_eval: int, options: dict, map
     out = {"case": name, "kind": case.kind, "listed": case.listed, "description": case.description, "seed": seed,
            "manifold": m.name, "dim": m.tangent_dim, "n_train": n_train, "n_eval": n_eval, "var_target": var_q,
            "var_source": var_p, "exact_cost": cost, "check_violations": check.violations,
-           "check_cycles": check.cycles, "hessian_bound": bound, "options": options, "maps": {}}
+           "check_cycles": check.cycles, "hessian_bound": bound, "options": options, "commit": _commit(), "maps": {}}
 
     def score(label, mapped, train_s=None):
         s = score_map(m, x, mapped, tx, var_q, cost).as_dict()

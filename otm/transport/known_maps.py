@@ -33,6 +33,7 @@ from scipy.optimize import brentq
 from scipy.special import ndtr
 
 from otm.manifolds import SE2, Circle, Euclidean, Manifold, Torus
+from otm.registry import Registry
 
 TWO_PI = 2.0 * math.pi
 #: wraps of each Gaussian summed into a wrapped density or CDF (|k| <= 4: exact to float64 for scale <= 2)
@@ -196,7 +197,7 @@ class CircleQuantileProblem(KnownMapProblem):
         return self.target.sample(n, generator)
 
     def optimal_map(self, x):
-        u = self.source.cdf(x.detach().cpu().double().numpy())
+        u = self.source.cdf(np.remainder(x.detach().cpu().double().numpy(), TWO_PI))
         y = np.remainder(self._g_inv(u - self.shift), TWO_PI)
         return torch.as_tensor(y, dtype=x.dtype, device=x.device)
 
@@ -405,6 +406,62 @@ def score_map(manifold: Manifold, x: torch.Tensor, mapped: torch.Tensor, referen
     return MapScore(uvp=100.0 * float(err.mean()) / variance,
                     p95=float(torch.quantile(err.clamp_min(0).sqrt().float(), 0.95)),
                     cost_ratio=float(cost) / exact_cost)
+
+
+# ---- the population problem of a run's own P and Q ------------------------------------------
+
+#: manifold class -> ``fn(manifold, source, target)``: the :class:`KnownMapProblem` of two of otm's
+#: distributions (otm.distributions) whose optimal map is known, or None (``@KNOWN_PROBLEMS.register(cls)``)
+KNOWN_PROBLEMS: Registry[Callable] = Registry("known optimal map")
+
+
+def known_problem(manifold: Manifold, source, target) -> KnownMapProblem | None:
+    """The problem of P = ``source`` and Q = ``target`` with its exact T*, where one is registered for the
+    manifold and the pair is of a kind it solves; else None (then no UVP can be scored)."""
+    build = KNOWN_PROBLEMS.lookup(manifold)
+    return None if build is None else build(manifold, source, target)
+
+
+def wrapped_mixture(dist) -> WrappedMixture | None:
+    """A circle distribution of otm.distributions (Gaussian, uniform, mixtures of them) as a
+    :class:`WrappedMixture`, or None."""
+    from otm.distributions.components import Gaussian, Mixture, Uniform
+
+    if isinstance(dist, Uniform):
+        return WrappedMixture((), (), (), 1.0)
+    if isinstance(dist, Gaussian):
+        scale = float(dist.scale.reshape(-1)[0])
+        return WrappedMixture((float(dist.mean.reshape(-1)[0]),), (scale,)) if 0 < scale <= 2.0 else None
+    if isinstance(dist, Mixture):
+        parts = [wrapped_mixture(c) for c in dist.components]
+        if any(p is None for p in parts):
+            return None
+        w = (dist.weights / dist.weights.sum()).tolist()
+        means, scales, weights = [], [], []
+        for part, wk in zip(parts, w):
+            means += part.means
+            scales += part.scales
+            weights += [wk * x for x in part.weights]
+        uniform = sum(wk * part.uniform for part, wk in zip(parts, w))
+        return WrappedMixture(tuple(means), tuple(scales), tuple(weights), uniform)
+    return None
+
+
+@KNOWN_PROBLEMS.register(Circle)
+def _circle_problem(manifold: Circle, source, target) -> CircleQuantileProblem | None:
+    p, q = wrapped_mixture(source), wrapped_mixture(target)
+    return None if p is None or q is None else CircleQuantileProblem("run", p, q)
+
+
+def uvp_scores(problem: KnownMapProblem, forward: MapFn, backward: MapFn, n: int,
+               generator: torch.Generator) -> dict[str, float]:
+    """L2-UVP (%) of a forward and a backward map against T* on n fresh pairs (x, T*(x)), and the 95th
+    percentile of their pointwise errors: the keys metrics.json reports."""
+    m = problem.manifold
+    x, tx = problem.sample_pairs(n, generator)
+    fwd = score_map(m, x, forward(x), tx, problem.target_variance(), problem.exact_cost())
+    back = score_map(m, tx, backward(tx), x, problem.source_variance(), problem.exact_cost())
+    return {"uvp_forward": fwd.uvp, "uvp_backward": back.uvp, "p95_forward": fwd.p95, "p95_backward": back.p95}
 
 
 # ---- the benchmark's cases ----------------------------------------------------------------

@@ -25,6 +25,7 @@ from otm.transport.checkpoint import restore_trainer
 from otm.transport.compiled import resolve_compile
 from otm.transport.entropic import fit_entropic_potential, uses_entropic
 from otm.transport.evaluate import evaluate_transport
+from otm.transport.known_maps import known_problem, uvp_scores
 from otm.transport.maps import TransportMap
 from otm.transport import exact_solvers
 from otm.transport.semi_discrete import SemiDiscreteMap, balanced_potential
@@ -173,6 +174,30 @@ class TransportSetup:
         return min(scores, key=scores.get), scores
 
 
+def _known_map_scores(exp: TransportSetup, maps: dict[str, TransportMap], forward_map: str) -> dict[str, float]:
+    """uvp_forward / uvp_backward (and p95_*) of the reported maps where the run's P and Q have a known
+    optimal map (:func:`otm.transport.known_maps.known_problem`), on fresh draws of their own seed; with
+    another forward map than the paper's, the paper's as uvp_forward_gradient. {} where none is known."""
+    problem = known_problem(exp.manifold, exp.source, exp.target)
+    if problem is None:
+        return {}
+    dev, n = exp.device, exp.settings.eval.n
+
+    def on_device(fn):
+        return lambda z: torch.cat([fn(b.to(dev)).cpu() for b in torch.split(z, 8192)])
+
+    out = {}
+    for name in dict.fromkeys([forward_map, "gradient"]):
+        tmap = maps.get(name) or TransportMap(exp.manifold, maps[forward_map].phi, maps[forward_map].field)
+        g = torch.Generator().manual_seed(exp.settings.seed + 5)
+        scores = uvp_scores(problem, on_device(tmap.forward), on_device(tmap.backward), n, g)
+        if name == forward_map:
+            out.update(scores)
+        else:
+            out["uvp_forward_gradient"] = scores["uvp_forward"]
+    return out
+
+
 @dataclass
 class TransportResult:
     """What a training run produced: metrics.json's numbers, samples.npz's arrays, the objective's history."""
@@ -222,6 +247,7 @@ def train_transport(exp: TransportSetup | TrainConfig, checkpoint: Path | None =
         _, paper = evaluate_transport(exp.manifold, TransportMap(exp.manifold, phi, field), exp.source, exp.target,
                                       s.eval, g, exp.device)
     numbers.update({f"{k}_gradient": paper[k] for k in GRADIENT_KEYS if k in paper})
+    numbers.update(_known_map_scores(exp, maps, forward_map))
     numbers.update({"forward_map": forward_map, **{f"forward_score_{k}": v for k, v in scores.items()},
                     "train_wall_time_s": trainer.train_seconds, "iterations": trainer.iteration,
                     "compiled": trainer.compiled,
@@ -239,5 +265,8 @@ def train_transport(exp: TransportSetup | TrainConfig, checkpoint: Path | None =
     log.info("energy distance / floor: forward (%s map) %.2f, backward (exp(-U)) %.2f; cost / exact: forward %.3f, "
              "backward %.3f", forward_map, numbers["ed_forward_ratio"], numbers["ed_backward_ratio"],
              numbers["cost_forward_ratio"], numbers["cost_backward_ratio"])
+    if "uvp_forward" in numbers:
+        log.info("L2-UVP against the exact optimal map: forward (%s map) %.3f%%, backward (exp(-U)) %.3f%%",
+                 forward_map, numbers["uvp_forward"], numbers["uvp_backward"])
     history = {"iteration": trainer.history.iterations, "objective": trainer.history.objective}
     return TransportResult(exp.manifold, numbers, samples, history)
