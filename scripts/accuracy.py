@@ -32,8 +32,8 @@ CASES = {
                             "distribution.target.mean=[1.6743,1.6743,1.6743]", "distribution.target.scale=0.2"],
 }
 KEYS = ["ed_forward_ratio", "ed_backward_ratio", "cost_forward_ratio", "cost_backward_ratio",
-        "map_rms_forward", "map_rms_backward", "train_wall_time_s", "low_density_share_forward",
-        "low_density_share_target"]
+        "map_rms_forward", "map_rms_backward", "uvp_forward", "uvp_backward", "train_wall_time_s",
+        "low_density_share_forward", "low_density_share_target"]
 #: the paper's map T = exp(-grad phi) on the same runs (metrics.json's *_gradient keys, or the chosen map
 #: itself where it is the gradient one)
 GRADIENT = ["ed_forward_ratio", "cost_forward_ratio", "map_rms_forward", "low_density_share_forward"]
@@ -45,10 +45,12 @@ DOCS_INTRO = (
     "Energy distance of the pushed samples to fresh target samples over its noise floor (1: as good "
     "as a second sample of the target), transport cost over the exact OT cost, and on S1 the RMS "
     "error of the maps against the exact ones; median (min-max) over seeds, shipped defaults. "
-    "The forward map is `map.forward=auto`: of the paper's T = exp(-grad phi), the semi-discrete "
-    "maps (otm/transport/semi_discrete.py) and, on the circle, the exact map between 10^6 draws of "
-    "P and Q (`empirical`), the one with the lowest forward energy distance on held-out samples; the "
-    "second table puts the paper's map next to it on the same runs. "
+    "The forward map is the default, the learned map T = exp(-grad phi) (on S1 phi has the entropic "
+    "c-transform part, otm/transport/entropic.py); with `-- map.forward=auto` (or another estimator) a "
+    "second table puts the paper's map next to the chosen one on the same runs. L2-UVP: 100 E d(T(x), "
+    "T*(x))^2 / Var(Q) against the exact optimal map, on S1 where P and Q are wrapped Gaussians (the "
+    "backward map's against T*^-1, over Var(P)); the estimators against known optimal maps on every "
+    "manifold are in docs/map-benchmark.md. "
     "Low density: the share of the pushed mass where a KDE of the target is below 1% of its "
     "maximum, and that share for target samples. The two development split cases are those of the "
     "transport-accuracy issue (conf/distribution/s1_far.yaml, so3_far.yaml); the three check cases are "
@@ -83,13 +85,14 @@ def main() -> None:
     jobs = [(c, s) for c in a.cases for s in a.seeds]
     results = run_jobs(lambda c, s: run_one(c, s, a.overrides, root), jobs, a.jobs)
     header = ["case", "command", "ED fwd / floor", "ED bwd / floor", "cost fwd / exact", "cost bwd / exact",
-              "map RMS fwd / bwd (rad)", "train time (s)"]
+              "map RMS fwd / bwd (rad)", "L2-UVP fwd / bwd (%)", "train time (s)"]
 
     def row(case: str, st: dict) -> str:
         cmd = "`otm train " + " ".join(CASES[case] + a.overrides) + "`"
         rms = "–" if st["map_rms_forward"] is None else f"{st['map_rms_forward'][0]:.3f} / {st['map_rms_backward'][0]:.3f}"
+        uvp = "–" if st["uvp_forward"] is None else f"{cell(st['uvp_forward'], 3)} / {cell(st['uvp_backward'], 3)}"
         return (f"| {case} | {cmd} | {cell(st['ed_forward_ratio'])} | {cell(st['ed_backward_ratio'])} | "
-                f"{cell(st['cost_forward_ratio'], 3)} | {cell(st['cost_backward_ratio'], 3)} | {rms} | "
+                f"{cell(st['cost_forward_ratio'], 3)} | {cell(st['cost_backward_ratio'], 3)} | {rms} | {uvp} | "
                 f"{st['train_wall_time_s'][0]:.0f} |")
 
     for r in results:
@@ -98,10 +101,14 @@ def main() -> None:
             for k in GRADIENT:
                 r[f"{k}_gradient"] = r.get(f"{k}_gradient", r.get(k))
     rows, table = tabulate(a.cases, results, KEYS + [f"{k}_gradient" for k in GRADIENT], len(header), row)
-    rows += ["", "| case | forward map chosen (per seed) | ED fwd / floor: chosen / paper's | "
+    if all(r.get("chosen") == "gradient" for r in results if "error" not in r):
+        cases = []   # the learned map is the reported one everywhere: no second table
+    else:
+        cases = a.cases
+    rows += [] if not cases else ["", "| case | forward map chosen (per seed) | ED fwd / floor: chosen / paper's | "
              "cost fwd / exact: chosen / paper's | map RMS fwd: chosen / paper's | "
              "low density: chosen / paper's / target |", "|---|---|---|---|---|---|"]
-    for case in a.cases:
+    for case in cases:
         st = table.get(case, {}).get("median_min_max")
         if st is None:
             continue

@@ -199,6 +199,17 @@ def _commit() -> str:
         return "unknown"
 
 
+def _earlier_results(path: Path) -> dict:
+    """The results already in ``path`` (one JSON object a line), by (case, seed, n_train, n_eval, options)."""
+    out = {}
+    if path.is_file():
+        for line in path.read_text().splitlines():
+            if line.strip():
+                r = json.loads(line)
+                out[(r["case"], r["seed"], r["n_train"], r["n_eval"], json.dumps(r["options"], sort_keys=True))] = r
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     cases = benchmark_cases()
@@ -209,7 +220,10 @@ def main() -> None:
     ap.add_argument("--n-train", type=int, default=10_000)
     ap.add_argument("--n-eval", type=int, default=50_000)
     ap.add_argument("--maps", nargs="+", default=list(MAPS), choices=MAPS)
-    ap.add_argument("--json", type=Path, help="append each case's result as one JSON line to this file")
+    ap.add_argument("--json", type=Path, default=Path("outputs/map-benchmark/results.jsonl"),
+                    help="each case's result is appended to this file as one JSON line, and a rerun takes the "
+                         "results already there for the same case, seed, sizes and overrides (default: %(default)s)")
+    ap.add_argument("--fresh", action="store_true", help="rerun every case, reusing nothing from --json")
     ap.add_argument("--docs", type=Path, help="write the page (e.g. docs/map-benchmark.md)")
     ap.add_argument("overrides", nargs="*", help="fit_transport keywords after --, as key=value")
     args = ap.parse_args()
@@ -218,14 +232,22 @@ def main() -> None:
     names = args.cases or [n for n, c in cases.items() if c.listed or not args.listed_only]
     torch.set_num_threads(1)
     t0 = time.perf_counter()
-    results = []
+    done = {} if args.fresh else _earlier_results(args.json)
+    results, reused = [], 0
     for name in names:
         for seed in args.seeds:
+            key = (name, seed, args.n_train, args.n_eval, json.dumps(options, sort_keys=True))
+            if key in done and set(args.maps) <= set(done[key]["maps"]):
+                results.append(done[key])
+                reused += 1
+                log.info("%s seed %d: the result in %s (commit %s)", name, seed, args.json,
+                         done[key].get("commit", "unrecorded"))
+                continue
             r = run_case(name, seed, args.n_train, args.n_eval, options, tuple(args.maps))
             results.append(r)
-            if args.json:
-                with args.json.open("a") as f:
-                    f.write(json.dumps(r) + "\n")
+            args.json.parent.mkdir(parents=True, exist_ok=True)
+            with args.json.open("a") as f:
+                f.write(json.dumps(r) + "\n")
     text = table(results, tuple(args.maps))
     print(text)
     print()
@@ -236,9 +258,15 @@ def main() -> None:
             i = argv.index("--json")
             argv = argv[:i] + argv[i + 2:]
         cmd = " ".join(["python scripts/map_benchmark.py", *argv])
+        commits = sorted({r.get("commit", "unrecorded") for r in results})
+        train_min = sum(r.get("fit_train_s") or 0.0 for r in results) / 60
+        origin = (f"{reused} of the {len(results)} results were taken from earlier runs of the script "
+                  f"(`--json`; `--fresh` reruns them); the results' commits: {', '.join(commits)}. "
+                  if reused else "")
         page = ["# Map error against known optimal maps (L2-UVP)", "",
                 f"Written by `{cmd}` on {datetime.now():%Y-%m-%d %H:%M}, commit {_commit()}, one torch thread, "
-                f"{(time.perf_counter() - t0) / 60:.1f} min wall.", "", __doc__.split("\n\n", 1)[1].strip(), "",
+                f"{(time.perf_counter() - t0) / 60:.1f} min wall. {origin}The learned maps trained "
+                f"{train_min:.0f} min in all.", "", __doc__.split("\n\n", 1)[1].strip(), "",
                 "## The cases", "", CASES_TEXT, "", case_table(results), "", "## The maps", "", text, "",
                 "## The bars", "", bars(results), ""]
         args.docs.write_text("\n".join(page))

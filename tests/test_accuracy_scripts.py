@@ -28,12 +28,13 @@ def test_accuracy_table(tmp_path):
     _run("accuracy.py", ["--cases", "S1 Gaussians (1)", "--seeds", "0", "1", "--out", str(out), "--", *TINY],
          tmp_path)
     md = (out / "accuracy.md").read_text()
-    # a row in the main table and one in the chosen-map-against-the-paper's-map table
-    assert md.count("| S1 Gaussians (1) |") == 2 and "failed" not in md and "forward map chosen" in md
+    # the learned map is the reported one (TINY: map.forward=gradient): one table, no chosen-map table
+    assert md.count("| S1 Gaussians (1) |") == 1 and "failed" not in md and "forward map chosen" not in md
     table = json.loads((out / "accuracy.json").read_text())["table"]["S1 Gaussians (1)"]
     assert table["seeds"] == [0, 1]
-    med, lo, hi = table["median_min_max"]["ed_forward_ratio"]
-    assert lo <= med <= hi
+    for key in ("ed_forward_ratio", "uvp_forward", "uvp_backward"):   # wrapped Gaussians: T* is known
+        med, lo, hi = table["median_min_max"][key]
+        assert 0 <= lo <= med <= hi, key
 
 
 def test_filter_accuracy_table(tmp_path):

@@ -53,6 +53,12 @@ def test_train_writes_every_output(workdir, manifold):
         assert np.isfinite(m[key]), key
     if manifold == "s1":
         assert "map_rms_forward" in m and "map_rms_backward" in m
+    # the circle's P and Q (wrapped Gaussians) know their optimal map: the maps' L2-UVP against it
+    known = ("uvp_forward", "uvp_backward", "p95_forward", "p95_backward")
+    assert all((k in m) is (manifold == "s1") for k in known)
+    if manifold == "s1":
+        assert all(0 <= m[k] < 1e4 for k in known)
+        assert (m["forward_map"] == "gradient") is ("uvp_forward_gradient" not in m)
     # the chosen forward map, and the paper's on the same draws (the networks' score in a sweep)
     assert m["forward_map"] in ("gradient", "semi_discrete", "semi_discrete_refined", "empirical")
     if manifold != "s1":

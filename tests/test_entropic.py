@@ -139,8 +139,14 @@ def test_entropic_settings_are_checked():
 
 
 @pytest.mark.parametrize("compile", [False, True], ids=["eager", "compiled"])
-def test_the_network_trains_on_top_of_the_part_when_asked(compile):
-    """entropic_network=true: phi-steps train the network alone (from 0), the part stays, J is finite."""
+def test_the_network_trains_on_top_of_the_part_when_asked(compile, monkeypatch):
+    """entropic_network=true: phi-steps train the network alone (from 0), the part stays, J is finite.
+    Compiled: traced by dynamo and AOT autograd (the part's buffers in the graph); inductor's code
+    generation is tests/test_compiled.py's."""
+    from otm.transport import compiled
+
+    monkeypatch.setattr(compiled, "BACKEND", "aot_eager")
+    monkeypatch.setattr(compiled, "_COMPILED", {})
     g = _gen(8)
     p, q = _wrapped(0.0, 0.5, 1500, g), _wrapped(2.5, 0.4, 1500, g)
     fit = fit_transport(Circle(), p, q, iterations=20, log_every=5, compile=compile, progress=False,

@@ -193,3 +193,49 @@ def test_scores_of_trivial_maps(circle_problems):
     assert score_map(m, x, pr.sample_target(100_000, _gen(16)), tx, var, cost).uvp == pytest.approx(200.0, rel=0.02)
     ident = score_map(m, x, x, tx, var, cost)
     assert ident.uvp == pytest.approx(100 * 2 * cost / var, rel=0.01) and ident.cost_ratio == 0.0
+
+
+def test_a_runs_own_circle_distributions_get_their_optimal_map():
+    """otm train's P and Q (Gaussian, uniform, mixtures; otm.distributions) as densities: the same law
+    (CDF against samples), and the quantile map of the pair; SO(3) has no known map."""
+    from otm.distributions import build_distribution
+    from otm.manifolds import SO3
+    from otm.transport.known_maps import known_problem, uvp_scores, wrapped_mixture
+
+    m = Circle()
+    p = build_distribution(m, {"kind": "uniform"}, "source")
+    q = build_distribution(m, {"kind": "mixture", "components": {
+        "a": {"kind": "gaussian", "mean": 0.0, "scale": 1.0, "weight": 0.25},
+        "b": {"kind": "gaussian", "mean": 3.0, "scale": 0.3, "weight": 0.75}}}, "target")
+    dist = wrapped_mixture(q)
+    draws = np.sort(q.sample(200_000, torch.Generator().manual_seed(0)).double().numpy())
+    ks = np.abs(dist.cdf(draws) - (np.arange(draws.size) + 0.5) / draws.size).max()
+    assert ks < 0.005   # ~1.36 / sqrt(n) at 95%: 0.003
+    problem = known_problem(m, p, q)
+    scores = uvp_scores(problem, problem.optimal_map, lambda y: y, 20_000, torch.Generator().manual_seed(1))
+    assert scores["uvp_forward"] == 0 and scores["uvp_backward"] > 10   # T* itself; the identity is far off
+    assert known_problem(SO3(), p, q) is None
+    assert wrapped_mixture(build_distribution(m, {"kind": "loop"}, "source")) is None
+
+
+def test_the_map_benchmark_script_scores_every_map_and_reuses_its_results(tmp_path):
+    """scripts/map_benchmark.py on one small case: a row per map, the bars, and a rerun that trains nothing."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "map_benchmark.py"
+    args = [sys.executable, str(script), "--cases", "s1_jump", "--n-train", "600", "--n-eval", "2000",
+            "--maps", "gradient", "backward", "semi_discrete", "empirical", "identity", "--json",
+            str(tmp_path / "r.jsonl"), "--docs", str(tmp_path / "page.md"), "--", "iterations=30",
+            "phi_batch_size=128"]
+    first = subprocess.run(args, capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert first.returncode == 0, first.stderr[-2000:]
+    page = (tmp_path / "page.md").read_text()
+    for label in ("gradient", "backward", "semi_discrete", "empirical", "identity"):
+        assert f"| s1_jump (seed 0) | jump | {label} |" in page, label
+    assert "UVP <= 2 x empirical + 1" in page and "UVP <= semi_discrete" in page
+    again = subprocess.run(args, capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert again.returncode == 0 and "the result in" in again.stderr and "trained to" not in again.stderr
+    assert "1 of the 1 results were taken from earlier runs" in (tmp_path / "page.md").read_text()
+    assert len((tmp_path / "r.jsonl").read_text().splitlines()) == 1
