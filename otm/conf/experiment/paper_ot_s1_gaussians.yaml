@@ -6,4 +6,4 @@ defaults:
   - override /distribution: s1
 title: "Fig. OT-SO(2) (a): Gaussians at 0 and pi"
 map:
-  forward: gradient      # the paper's map T = exp(-grad phi) (the default auto may pick another)
+  forward: gradient      # the paper's map T = exp(-grad phi), pinned whatever the default (it is the default)

@@ -6,4 +6,4 @@ defaults:
   - override /distribution: s1_mixture
 title: "Fig. OT-SO(2) (b): uniform to a two-mode mixture"
 map:
-  forward: gradient      # the paper's map T = exp(-grad phi) (the default auto may pick another)
+  forward: gradient      # the paper's map T = exp(-grad phi), pinned whatever the default (it is the default)

@@ -6,4 +6,4 @@ defaults:
   - override /distribution: se2
 title: "Fig. OT-SE(2): poses moving and turning together"
 map:
-  forward: gradient      # the paper's map T = exp(-grad phi) (the default auto may pick another)
+  forward: gradient      # the paper's map T = exp(-grad phi), pinned whatever the default (it is the default)

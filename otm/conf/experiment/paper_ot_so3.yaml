@@ -6,4 +6,4 @@ defaults:
   - override /distribution: so3
 title: "Fig. OT-SO(3): components of R along the trajectory"
 map:
-  forward: gradient      # the paper's map T = exp(-grad phi) (the default auto may pick another)
+  forward: gradient      # the paper's map T = exp(-grad phi), pinned whatever the default (it is the default)
