@@ -200,9 +200,14 @@ class DataSettings:
 
     n_train: int = setting(100_000, "training samples: drawn from each of P and Q (train), joint samples "
                                     "(x, y) of the conditional map (static filter)")
+    held_out: float = setting(0.2, "otm train, distribution=files: the share of each file's rows set aside, at "
+                                   "random, for the held-out selection, the forward-map choice and the evaluation; "
+                                   "training resamples the rest (0: every row for everything, and metrics.json "
+                                   "says the evaluation saw the training rows)")
 
     def check(self, prefix: str = "data") -> None:
         check_int(_key(prefix, "n_train"), self.n_train, 2)
+        check_number(_key(prefix, "held_out"), self.held_out, low=0.0, high=0.9)
 
 
 @dataclass

@@ -138,7 +138,7 @@ def test_entropic_settings_are_checked():
             NetworkSettings(**bad).check()
 
 
-@pytest.mark.parametrize("compile", [False, True], ids=["eager", "compiled"])
+@pytest.mark.parametrize("compile", [False, pytest.param(True, marks=pytest.mark.slow)], ids=["eager", "compiled"])
 def test_the_network_trains_on_top_of_the_part_when_asked(compile, monkeypatch):
     """entropic_network=true: phi-steps train the network alone (from 0), the part stays, J is finite.
     Compiled: traced by dynamo and AOT autograd (the part's buffers in the graph); inductor's code

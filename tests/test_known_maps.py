@@ -218,6 +218,7 @@ def test_a_runs_own_circle_distributions_get_their_optimal_map():
     assert wrapped_mixture(build_distribution(m, {"kind": "loop"}, "source")) is None
 
 
+@pytest.mark.slow
 def test_the_map_benchmark_script_scores_every_map_and_reuses_its_results(tmp_path):
     """scripts/map_benchmark.py on one small case: a row per map, the bars, and a rerun that trains nothing."""
     import subprocess

@@ -28,9 +28,38 @@ def test_good_files_train(workdir):
              *TINY, f"hydra.run.dir={run_dir}"], workdir)
     m = json.loads((run_dir / "metrics.json").read_text())
     assert np.isfinite(m["ed_forward_ratio"]) and m["cost_exact"] > 0
+    assert m["evaluated_on"] == "held-out rows"
     s = np.load(run_dir / "samples.npz")
     # draws resample the file's rows
     assert np.isin(s["target"], np.loadtxt(workdir / "q.csv", delimiter=",").astype(np.float32)).all()
+
+
+def test_files_set_rows_aside_from_training(tmp_path):
+    """data.held_out: training resamples one part of a file's rows, the evaluation another; 0 shares them."""
+    from omegaconf import OmegaConf
+
+    from otm.settings import TrainConfig
+    from otm.transport.pipeline import TransportSetup
+
+    np.save(tmp_path / "p.npy", _angles(500, 0))
+    np.save(tmp_path / "q.npy", _angles(400, 1) * 0.5)
+    files = {"source": {"kind": "samples", "path": str(tmp_path / "p.npy")},
+             "target": {"kind": "samples", "path": str(tmp_path / "q.npy")}}
+    for share in (0.2, 0.0):
+        cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(TrainConfig), {
+            "distribution": files, "data": {"n_train": 2000, "held_out": share}}))
+        setup = TransportSetup(cfg.check())
+        trainer, data = setup.build()
+        for train_part, held_part, drawn, n in ((setup.train_source, setup.source, data.p, 500),
+                                                (setup.train_target, setup.target, data.q, 400)):
+            train_rows, held_rows = set(train_part.points.tolist()), set(held_part.points.tolist())
+            assert set(drawn.tolist()) <= train_rows
+            if share:
+                assert not train_rows & held_rows and len(train_rows | held_rows) == n
+                assert len(held_rows) == round(share * n)
+            else:
+                assert train_rows == held_rows
+        assert setup.evaluated_on() == ("held-out rows" if share else "the training rows")
 
 
 @pytest.mark.parametrize("content, row, reason", [

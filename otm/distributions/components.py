@@ -18,6 +18,14 @@ class Distribution:
     def sample(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
         raise NotImplementedError
 
+    def split(self, share: float, generator: torch.Generator | None = None) -> tuple["Distribution", "Distribution"]:
+        """(what training draws from, what held-out work draws from): the same law for a distribution
+        whose every draw is fresh; a finite set of points sets ``share`` of them aside."""
+        return self, self
+
+    #: whether the two parts of :meth:`split` hold different points (else held-out draws are fresh draws)
+    finite = False
+
 
 def _broadcast(value, dim: int, what: str) -> torch.Tensor:
     t = torch.as_tensor(value, dtype=torch.get_default_dtype()).flatten()

@@ -132,11 +132,27 @@ def load_samples(manifold: Manifold, path: str | Path) -> torch.Tensor:
 class Samples(Distribution):
     """The empirical distribution of user samples; draws resample the rows with replacement."""
 
-    def __init__(self, manifold: Manifold, path: str):
+    finite = True
+
+    def __init__(self, manifold: Manifold, path: str, points: torch.Tensor | None = None):
         super().__init__(manifold)
         self.path = str(path)
-        self.points = load_samples(manifold, path)
+        self.points = load_samples(manifold, path) if points is None else points
 
     def sample(self, n, generator=None):
         idx = torch.randint(self.points.shape[0], (n,), generator=generator)
         return self.points[idx]
+
+    def split(self, share, generator=None):
+        """(the rows training resamples, the ``share`` of rows set aside for held-out work), drawn at random;
+        share 0: both are every row."""
+        if share <= 0:
+            return self, self
+        n = self.points.shape[0]
+        k = int(round(share * n))
+        if not 1 <= k < n:
+            raise SampleFileError(f"{self.path}: {n} rows leave no rows on one side of a held-out share of "
+                                  f"{share} (data.held_out)")
+        perm = torch.randperm(n, generator=generator)
+        return (Samples(self.manifold, self.path, self.points[perm[k:]]),
+                Samples(self.manifold, self.path, self.points[perm[:k]]))

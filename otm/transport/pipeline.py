@@ -72,6 +72,14 @@ class TransportSetup:
             self.target = build_distribution(self.manifold, settings.distribution.target, "distribution.target")
         except DistributionConfigError as e:
             raise ConfigError(str(e)) from e
+        # a finite set of points (distribution=files) sets rows aside for everything that is not training;
+        # self.source / self.target are what held-out work draws from
+        g = torch.Generator().manual_seed(settings.seed + 6)
+        try:
+            self.train_source, self.source = self.source.split(settings.data.held_out, g)
+            self.train_target, self.target = self.target.split(settings.data.held_out, g)
+        except ValueError as e:
+            raise ConfigError(str(e)) from e
         self.compile = resolve_compile(settings.compile, settings.optimizer.iterations)
         if settings.map.forward == "empirical" and exact_solvers.exact_solver(self.manifold) is None:
             raise ConfigError(f"map.forward='empirical': manifold.name={settings.manifold.name} has no fast exact "
@@ -106,13 +114,21 @@ class TransportSetup:
         if s.threads:
             torch.set_num_threads(s.threads)
         g = torch.Generator().manual_seed(s.seed)
-        data = TrainData(p=self.source.sample(s.data.n_train, g).to(self.device),
-                         q=self.target.sample(s.data.n_train, g).to(self.device))
+        data = TrainData(p=self.train_source.sample(s.data.n_train, g).to(self.device),
+                         q=self.train_target.sample(s.data.n_train, g).to(self.device))
         trainer = build_trainer(self.manifold, s.network, s.optimizer, s.seed, self.device, compile=self.compile,
                                 data=data)
         trainer.meta = {"manifold": self.manifold.name, "network": asdict(s.network),
                         "embed_dim": self.manifold.embed_dim, "tangent_dim": self.manifold.tangent_dim}
         return trainer, data
+
+    def evaluated_on(self) -> str:
+        """What the evaluation and the held-out selection draw: fresh draws of P and Q, rows of the files set
+        aside from training (data.held_out), or, with nothing set aside, the training rows themselves."""
+        finite = self.source.finite or self.target.finite
+        if not finite:
+            return "fresh draws"
+        return "held-out rows" if self.settings.data.held_out > 0 else "the training rows"
 
     def held_out_score(self):
         """score(phi, U) = ED(T(P'), Q') / floor + ED(T^-1(Q'), P') / floor on fixed held-out samples.
@@ -152,7 +168,7 @@ class TransportSetup:
             # splits, a source point's image across the gap hangs on its rank to ~n^-1/2, so n matters
             g = torch.Generator().manual_seed(self.settings.seed + 4)
             n = ms.empirical_samples
-            _, fmap = exact_solvers.exact_transport(m, self.source.sample(n, g), self.target.sample(n, g))
+            _, fmap = exact_solvers.exact_transport(m, self.train_source.sample(n, g), self.train_target.sample(n, g))
             maps["empirical"] = TransportMap(m, phi, field, fmap)
         return maps if ms.forward == "auto" else {ms.forward: maps[ms.forward]}
 
@@ -253,7 +269,7 @@ def train_transport(exp: TransportSetup | TrainConfig, checkpoint: Path | None =
                     "compiled": trainer.compiled,
                     "selected_iteration": trainer.best["iteration"] if trainer.best else trainer.iteration,
                     "final_objective": trainer.history.objective[-1] if trainer.history.objective else None,
-                    "seed": s.seed, "manifold": exp.manifold.name})
+                    "seed": s.seed, "manifold": exp.manifold.name, "evaluated_on": exp.evaluated_on()})
     j, c = numbers["final_objective"], numbers.get("cost_exact")
     if j is not None and c:
         # J estimates the transport cost at the saddle point; far above it, phi grew where U could not follow
