@@ -67,7 +67,8 @@ def run_case(name: str, seed: int, n_train: int, n_eval: int, options: dict, map
     out = {"case": name, "kind": case.kind, "listed": case.listed, "description": case.description, "seed": seed,
            "manifold": m.name, "dim": m.tangent_dim, "n_train": n_train, "n_eval": n_eval, "var_target": var_q,
            "var_source": var_p, "exact_cost": cost, "check_violations": check.violations,
-           "check_cycles": check.cycles, "hessian_bound": bound, "options": options, "commit": _commit(), "maps": {}}
+           "check_cycles": check.cycles, "hessian_bound": bound, "options": options, "commit": _commit(),
+           "maps_requested": list(maps), "maps": {}}
 
     def score(label, mapped, train_s=None):
         s = score_map(m, x, mapped, tx, var_q, cost).as_dict()
@@ -199,6 +200,14 @@ def _commit() -> str:
         return "unknown"
 
 
+def _maps_of(result: dict) -> set[str]:
+    """The maps a result answers for: those its run was asked for (``empirical`` stands where no exact
+    solver exists; results without the list: the maps it scored, and empirical off the circle)."""
+    if "maps_requested" in result:
+        return set(result["maps_requested"])
+    return set(result["maps"]) | ({"empirical"} if result["manifold"] != "s1" else set())
+
+
 def _earlier_results(path: Path) -> dict:
     """The results already in ``path`` (one JSON object a line), by (case, seed, n_train, n_eval, options)."""
     out = {}
@@ -237,7 +246,7 @@ def main() -> None:
     for name in names:
         for seed in args.seeds:
             key = (name, seed, args.n_train, args.n_eval, json.dumps(options, sort_keys=True))
-            if key in done and set(args.maps) <= set(done[key]["maps"]):
+            if key in done and set(args.maps) <= _maps_of(done[key]):
                 results.append(done[key])
                 reused += 1
                 log.info("%s seed %d: the result in %s (commit %s)", name, seed, args.json,
