@@ -59,6 +59,7 @@ def test_train_writes_every_output(workdir, manifold):
     if manifold == "s1":
         assert all(0 <= m[k] < 1e4 for k in known)
         assert (m["forward_map"] == "gradient") is ("uvp_forward_gradient" not in m)
+        assert m["uvp_forward_between_samples"] >= 0   # the circle's exact solver between the training samples
     # the chosen forward map, and the paper's on the same draws (the networks' score in a sweep)
     assert m["forward_map"] in ("gradient", "semi_discrete", "semi_discrete_refined", "empirical")
     if manifold != "s1":

@@ -190,10 +190,13 @@ class TransportSetup:
         return min(scores, key=scores.get), scores
 
 
-def _known_map_scores(exp: TransportSetup, maps: dict[str, TransportMap], forward_map: str) -> dict[str, float]:
+def _known_map_scores(exp: TransportSetup, maps: dict[str, TransportMap], forward_map: str,
+                      data: TrainData) -> dict[str, float]:
     """uvp_forward / uvp_backward (and p95_*) of the reported maps where the run's P and Q have a known
     optimal map (:func:`otm.transport.known_maps.known_problem`), on fresh draws of their own seed; with
-    another forward map than the paper's, the paper's as uvp_forward_gradient. {} where none is known."""
+    another forward map than the paper's, the paper's as uvp_forward_gradient; where the manifold has a
+    fast exact solver, uvp_forward_between_samples: the exact map between the training samples themselves
+    (what a plug-in estimator reaches with this data). {} where no optimal map is known."""
     problem = known_problem(exp.manifold, exp.source, exp.target)
     if problem is None:
         return {}
@@ -211,6 +214,10 @@ def _known_map_scores(exp: TransportSetup, maps: dict[str, TransportMap], forwar
             out.update(scores)
         else:
             out["uvp_forward_gradient"] = scores["uvp_forward"]
+    if exact_solvers.exact_solver(exp.manifold) is not None:
+        _, sample_map = exact_solvers.exact_transport(exp.manifold, data.p.cpu(), data.q.cpu())
+        g = torch.Generator().manual_seed(exp.settings.seed + 5)
+        out["uvp_forward_between_samples"] = uvp_scores(problem, sample_map, lambda y: y, n, g)["uvp_forward"]
     return out
 
 
@@ -263,7 +270,7 @@ def train_transport(exp: TransportSetup | TrainConfig, checkpoint: Path | None =
         _, paper = evaluate_transport(exp.manifold, TransportMap(exp.manifold, phi, field), exp.source, exp.target,
                                       s.eval, g, exp.device)
     numbers.update({f"{k}_gradient": paper[k] for k in GRADIENT_KEYS if k in paper})
-    numbers.update(_known_map_scores(exp, maps, forward_map))
+    numbers.update(_known_map_scores(exp, maps, forward_map, data))
     numbers.update({"forward_map": forward_map, **{f"forward_score_{k}": v for k, v in scores.items()},
                     "train_wall_time_s": trainer.train_seconds, "iterations": trainer.iteration,
                     "compiled": trainer.compiled,
@@ -282,7 +289,9 @@ def train_transport(exp: TransportSetup | TrainConfig, checkpoint: Path | None =
              "backward %.3f", forward_map, numbers["ed_forward_ratio"], numbers["ed_backward_ratio"],
              numbers["cost_forward_ratio"], numbers["cost_backward_ratio"])
     if "uvp_forward" in numbers:
-        log.info("L2-UVP against the exact optimal map: forward (%s map) %.3f%%, backward (exp(-U)) %.3f%%",
-                 forward_map, numbers["uvp_forward"], numbers["uvp_backward"])
+        log.info("L2-UVP against the exact optimal map: forward (%s map) %.3f%%, backward (exp(-U)) %.3f%%%s",
+                 forward_map, numbers["uvp_forward"], numbers["uvp_backward"],
+                 f"; the exact map between the training samples {numbers['uvp_forward_between_samples']:.3f}%"
+                 if "uvp_forward_between_samples" in numbers else "")
     history = {"iteration": trainer.history.iterations, "objective": trainer.history.objective}
     return TransportResult(exp.manifold, numbers, samples, history)
