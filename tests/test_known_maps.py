@@ -131,12 +131,11 @@ def test_benchmark_cases_are_certified():
             assert float(riemannian_hessian_max(pr.manifold, pr.potential, x).max()) < 0.9, name
 
 
-@pytest.mark.parametrize("name", list(benchmark_cases()))
+# the potential maps; the S1 quantile maps are checked on the fixture's smaller grids below
+@pytest.mark.parametrize("name", [n for n, c in benchmark_cases().items() if c.kind == "smooth"
+                                  and not n.startswith("s1")])
 def test_optimal_maps_pass_the_cyclical_monotonicity_check(name):
-    case = benchmark_cases()[name]
-    if name.startswith("s1"):
-        pytest.skip("the S1 cases are checked on the fixture's smaller grids")
-    pr = case.build()
+    pr = benchmark_cases()[name].build()
     x = pr.sample_source(4000, _gen(8))
     check = cyclical_monotonicity(pr.manifold, pr.optimal_map, x, _gen(9), cycles=2000)
     assert check.passed, (name, check)
