@@ -109,6 +109,7 @@ def test_circle_window_matches_the_sum_over_all_atoms(target):
     torch.testing.assert_close(m.riemannian_grad(part, z), grad_window, atol=1e-9, rtol=0)
 
 
+@pytest.mark.slow
 def test_fit_transport_with_the_entropic_part_follows_a_split():
     """N(pi, 1) -> N(0, 0.08): the map contracts the circle onto a narrow target across its cut locus,
     splitting at pi. The networks alone miss it by orders of magnitude; phi with its entropic part does not."""

@@ -60,6 +60,7 @@ def test_quantile_map_pushes_p_to_q(circle_problems, name):
     assert np.abs(pr.target.cdf(xs) - emp).max() > 0.2
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["smooth", "jump", "contract"])
 def test_quantile_map_is_the_limit_of_the_exact_sample_maps(circle_problems, name):
     """The exact maps between 10^4 and 10^6 samples (otm.transport.exact_solvers) approach T*, in UVP and in cost.
@@ -132,6 +133,7 @@ def test_benchmark_cases_are_certified():
 
 
 # the potential maps; the S1 quantile maps are checked on the fixture's smaller grids below
+@pytest.mark.slow
 @pytest.mark.parametrize("name", [n for n, c in benchmark_cases().items() if c.kind == "smooth"
                                   and not n.startswith("s1")])
 def test_optimal_maps_pass_the_cyclical_monotonicity_check(name):
