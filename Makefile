@@ -39,8 +39,8 @@ bench: $(STAMP)  ## training-loop speed against a plain eager loop, end-to-end t
 accuracy: $(STAMP)  ## docs/accuracy.md: 4 paper transport cases x 3 seeds (~10 min)
 	$(BIN)/python scripts/accuracy.py --docs docs/accuracy.md $(ARGS)
 
-map-benchmark: $(STAMP)  ## docs/map-benchmark.md: L2-UVP of every map against known optimal maps, 18 cases (~1 h)
-	$(BIN)/python scripts/map_benchmark.py --docs docs/map-benchmark.md $(ARGS)
+map-benchmark: $(STAMP)  ## docs/map-benchmark.md: L2-UVP of every map against known optimal maps, 18 cases x 2 seeds (~1 h; reruns reuse outputs/map-benchmark/)
+	$(BIN)/python scripts/map_benchmark.py --seeds 0 1 --docs docs/map-benchmark.md $(ARGS)
 
 filter-accuracy: $(STAMP)  ## docs/filter-accuracy.md: static filters, evaluation seeds, SIR at equal compute
 	$(BIN)/python scripts/filter_accuracy.py --docs docs/filter-accuracy.md $(ARGS)
