@@ -153,7 +153,7 @@ def test_the_network_trains_on_top_of_the_part_when_asked(compile, monkeypatch):
     fit = fit_transport(Circle(), p, q, iterations=20, log_every=5, compile=compile, progress=False,
                         entropic_network=True, entropic_atoms=128, phi_batch_size=256)
     assert fit.phi.trains_network and fit.phi.fixed_part is not None and not fit.phi.network_only
-    assert float(fit.phi.body.weights[-1].abs().max()) > 0  # stepped away from its zero start
+    assert float(fit.phi.body.weights[-1].detach().abs().max()) > 0  # stepped away from its zero start
     assert all(math.isfinite(j) for j in fit.history["objective"])
     y = fit.forward(p[:100])
     assert bool(torch.isfinite(y).all())

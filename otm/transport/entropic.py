@@ -35,6 +35,7 @@ from torch import nn
 
 from otm.transport.exact_solvers import circle_shift, exact_solver
 from otm.manifolds import Circle, Manifold
+from otm.registry import Registry
 
 log = logging.getLogger(__name__)
 
@@ -81,7 +82,8 @@ class EntropicPotential(nn.Module):
     Points z of any leading shape; the atoms, scores and eps are buffers (they travel in checkpoints).
 
     On the circle each point's sum runs over the 2 ``window`` + 1 atoms around its best one, in the
-    atoms' angular order (:meth:`circle_lookup`): the c-transform's cells are arcs in that order (the
+    atoms' angular order (``lookup_angles``, ``lookup_atoms``: sorted source samples and each one's
+    atom, from the circle's exact plan): the c-transform's cells are arcs in that order (the
     map is monotone), so the atoms a point weighs are its best one's neighbours, the two edges of a
     gap in the target included; the rest weigh below exp(-window^2 / eps) of them. This makes a point
     cost 2 window + 1 atoms instead of all of them.
@@ -100,18 +102,6 @@ class EntropicPotential(nn.Module):
             self.register_buffer("lookup_angles", torch.zeros(0, dtype=torch.float64))
             self.register_buffer("lookup_atoms", torch.zeros(0, dtype=torch.long))
             self.register_buffer("offsets", torch.arange(-self.window, self.window + 1))
-
-    @torch.no_grad()
-    def circle_lookup(self, sources: torch.Tensor) -> None:
-        """Sort the atoms by angle and, for the windowed sums, keep the sorted ``sources`` with each one's
-        best atom: a point's best atom lies between those of the two source samples around it."""
-        order = torch.argsort(self.atoms)
-        self.atoms.copy_(self.atoms[order])
-        self.score.copy_(self.score[order])
-        x = torch.sort(sources.detach().double().reshape(-1)).values
-        best = torch.cat([self._dense_scores(x[b]).argmax(-1) for b in _row_blocks(x.shape[0], self.atoms.shape[0])])
-        self.lookup_angles = x
-        self.lookup_atoms = best
 
     def _dense_scores(self, z: torch.Tensor) -> torch.Tensor:
         c = 0.5 * self.manifold.pairwise_sq_dist(z.double(), self.atoms)
@@ -173,8 +163,9 @@ def fit_entropic_potential(manifold: Manifold, sources: torch.Tensor, targets: t
                            max_sources: int, eps: float) -> EntropicPotential:
     """The entropic part from training samples of P (``sources``) and Q (``targets``): see the module."""
     t0 = time.perf_counter()
-    if isinstance(manifold, Circle):
-        return _circle_potential(manifold, sources, targets, eps, t0)
+    from_dual = SAMPLE_DUALS.lookup(manifold)
+    if from_dual is not None:
+        return from_dual(manifold, sources, targets, eps, t0)
     src = sources[:max_sources].detach().cpu()
     y, masses = quantise(manifold, targets.detach().cpu(), atoms)
     psi, cost = weighted_dual(manifold, src, y, masses)
@@ -183,15 +174,19 @@ def fit_entropic_potential(manifold: Manifold, sources: torch.Tensor, targets: t
     top2 = -np.partition(-score, 1, axis=1)[:, :2]
     gap = float(np.median(top2[:, 0] - top2[:, 1]))
     value = eps * max(gap, 1e-12)
-    window = _CIRCLE_WINDOW if isinstance(manifold, Circle) else 0
-    part = EntropicPotential(manifold, y, psi + value * torch.log(masses.clamp_min(1e-300)), value, window)
-    if window:
-        part.circle_lookup(src)
+    part = EntropicPotential(manifold, y, psi + value * torch.log(masses.clamp_min(1e-300)), value)
     log.info("entropic part: %d atoms, LP on %d source samples, eps %.3g (%.3g x the median score gap), %.1f s",
              y.shape[0], src.shape[0], value, eps, time.perf_counter() - t0)
     return part.to(sources.device)
 
 
+#: manifold class -> ``fn(manifold, sources, targets, eps, t0)``: the entropic part from the exact dual of every
+#: training sample, where the class has a solver fast enough for that (``@SAMPLE_DUALS.register(cls)``);
+#: other manifolds take the LP on quantised atoms
+SAMPLE_DUALS: Registry = Registry("exact sample dual of the entropic part")
+
+
+@SAMPLE_DUALS.register(Circle)
 def _circle_potential(manifold: Circle, sources: torch.Tensor, targets: torch.Tensor, eps: float,
                       t0: float) -> EntropicPotential:
     """The circle's entropic part: every training sample (the first min(n_P, n_Q) of each), :func:`circle_dual`."""
