@@ -65,21 +65,32 @@ class KnownMapProblem:
 
     def target_variance(self, n: int = 1 << 21, seed: int = 12345) -> float:
         """Var(Q) = (1/2) E d(Y, Y')^2, by Monte Carlo on n independent pairs (relative error ~1e-3)."""
-        return _half_mean_sq_dist(self.manifold, lambda k, g: self.sample_target(k, g), n, seed)
+        return self._cached(("target", n, seed), lambda: _half_mean_sq_dist(
+            self.manifold, lambda k, g: self.sample_target(k, g), n, seed))
 
     def source_variance(self, n: int = 1 << 21, seed: int = 12346) -> float:
         """Var(P), as :meth:`target_variance` (the denominator of a backward map's UVP)."""
-        return _half_mean_sq_dist(self.manifold, lambda k, g: self.sample_source(k, g), n, seed)
+        return self._cached(("source", n, seed), lambda: _half_mean_sq_dist(
+            self.manifold, lambda k, g: self.sample_source(k, g), n, seed))
+
+    def _cached(self, key, compute) -> float:
+        """A Monte-Carlo constant of the problem, computed once per problem and arguments."""
+        cache = self.__dict__.setdefault("_constants", {})
+        if key not in cache:
+            cache[key] = compute()
+        return cache[key]
 
     def exact_cost(self, n: int = 1 << 21, seed: int = 12347) -> float:
         """E_P c(x, T*(x)), by Monte Carlo on n source points."""
-        g = torch.Generator().manual_seed(seed)
-        total, done = 0.0, 0
-        for k in _chunks(n):
-            x, y = self.sample_pairs(k, g)
-            total += float(0.5 * self.manifold.sq_dist(x.double(), y.double()).sum())
-            done += k
-        return total / done
+        def compute():
+            g = torch.Generator().manual_seed(seed)
+            total, done = 0.0, 0
+            for k in _chunks(n):
+                x, y = self.sample_pairs(k, g)
+                total += float(0.5 * self.manifold.sq_dist(x.double(), y.double()).sum())
+                done += k
+            return total / done
+        return self._cached(("cost", n, seed), compute)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.name})"
