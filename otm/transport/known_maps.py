@@ -464,15 +464,18 @@ def _circle_problem(manifold: Circle, source, target) -> CircleQuantileProblem |
     return None if p is None or q is None else CircleQuantileProblem("run", p, q)
 
 
-def uvp_scores(problem: KnownMapProblem, forward: MapFn, backward: MapFn, n: int,
+def uvp_scores(problem: KnownMapProblem, forward: MapFn, backward: MapFn | None, n: int,
                generator: torch.Generator) -> dict[str, float]:
-    """L2-UVP (%) of a forward and a backward map against T* on n fresh pairs (x, T*(x)), and the 95th
-    percentile of their pointwise errors: the keys metrics.json reports."""
+    """L2-UVP (%) of a forward and (unless None) a backward map against T* on n fresh pairs (x, T*(x)),
+    and the 95th percentile of their pointwise errors: the keys metrics.json reports."""
     m = problem.manifold
     x, tx = problem.sample_pairs(n, generator)
     fwd = score_map(m, x, forward(x), tx, problem.target_variance(), problem.exact_cost())
-    back = score_map(m, tx, backward(tx), x, problem.source_variance(), problem.exact_cost())
-    return {"uvp_forward": fwd.uvp, "uvp_backward": back.uvp, "p95_forward": fwd.p95, "p95_backward": back.p95}
+    out = {"uvp_forward": fwd.uvp, "p95_forward": fwd.p95}
+    if backward is not None:
+        back = score_map(m, tx, backward(tx), x, problem.source_variance(), problem.exact_cost())
+        out.update(uvp_backward=back.uvp, p95_backward=back.p95)
+    return out
 
 
 # ---- the benchmark's cases ----------------------------------------------------------------

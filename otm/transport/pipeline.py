@@ -205,19 +205,18 @@ def _known_map_scores(exp: TransportSetup, maps: dict[str, TransportMap], forwar
     def on_device(fn):
         return lambda z: torch.cat([fn(b.to(dev)).cpu() for b in torch.split(z, 8192)])
 
-    out = {}
-    for name in dict.fromkeys([forward_map, "gradient"]):
-        tmap = maps.get(name) or TransportMap(exp.manifold, maps[forward_map].phi, maps[forward_map].field)
-        g = torch.Generator().manual_seed(exp.settings.seed + 5)
-        scores = uvp_scores(problem, on_device(tmap.forward), on_device(tmap.backward), n, g)
-        if name == forward_map:
-            out.update(scores)
-        else:
-            out["uvp_forward_gradient"] = scores["uvp_forward"]
+    def forward_uvp(fn, backward=None) -> dict[str, float]:
+        # every map on the same fresh pairs
+        return uvp_scores(problem, fn, backward, n, torch.Generator().manual_seed(exp.settings.seed + 5))
+
+    tmap = maps[forward_map]
+    out = forward_uvp(on_device(tmap.forward), on_device(tmap.backward))
+    if forward_map != "gradient":
+        paper = TransportMap(exp.manifold, tmap.phi, tmap.field)
+        out["uvp_forward_gradient"] = forward_uvp(on_device(paper.forward))["uvp_forward"]
     if exact_solvers.exact_solver(exp.manifold) is not None:
         _, sample_map = exact_solvers.exact_transport(exp.manifold, data.p.cpu(), data.q.cpu())
-        g = torch.Generator().manual_seed(exp.settings.seed + 5)
-        out["uvp_forward_between_samples"] = uvp_scores(problem, sample_map, lambda y: y, n, g)["uvp_forward"]
+        out["uvp_forward_between_samples"] = forward_uvp(sample_map)["uvp_forward"]
     return out
 
 
