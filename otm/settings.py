@@ -366,10 +366,15 @@ class FilterSettings:
     filters: List[str] = setting(["ot", "enkf", "sir"], "dynamic: the filters to run, all on the same runs "
                                                         "(otm.filtering.FILTERS: ot, abc, gaussian, sir, sir_reg, "
                                                         "sir_always, sir_product, enkf, iekf, exact, "
-                                                        "smc_reference)")
-    reference_particles: int = setting(100_000, "dynamic, smc_reference (the reference where no exact filter "
-                                                "exists): its particles")
+                                                        "gibbs_reference, gibbs_reference_long, smc_reference)")
+    reference_particles: int = setting(100_000, "dynamic, smc_reference (a reference where no exact filter exists): "
+                                                "its particles")
     reference_moves: int = setting(5, "dynamic, smc_reference: Metropolis sweeps at every tempering stage")
+    reference_chains: int = setting(1000, "dynamic, gibbs_reference (the reference of coupled angles): its Gibbs "
+                                          "chains per run, each one posterior draw")
+    reference_sweeps: int = setting(1, "dynamic, gibbs_reference: Gibbs sweeps over the angles' paths at every "
+                                       "measurement")
+    reference_cells: int = setting(128, "dynamic, gibbs_reference: grid cells per angle of its path draws")
     ess_threshold: float = setting(0.5, "dynamic, sir and sir_reg: resample when the effective sample size falls "
                                         "below this fraction of filter.particles")
     sir_bandwidth: float = setting(1.0, "dynamic, sir_reg: the kernel jitter after resampling, in units of the "
@@ -424,6 +429,9 @@ class FilterSettings:
                      allowed="must lie in [0, 1] (a fraction of the particles; 1: resample at every update)")
         check_number(k("sir_bandwidth"), self.sir_bandwidth, positive=True)
         check_int(k("reference_particles"), self.reference_particles, 2)
+        check_int(k("reference_chains"), self.reference_chains, 2)
+        check_int(k("reference_sweeps"), self.reference_sweeps, 1)
+        check_int(k("reference_cells"), self.reference_cells, 16)
         check_int(k("reference_moves"), self.reference_moves, 1)
         check_number(k("localise_side"), self.localise_side, low=0.0, high=0.5,
                      allowed="must lie in [0, 0.5] (a share of the kept readings; 0: no redraws)")
@@ -575,7 +583,7 @@ def per_dims(dim, per, base) -> int:
 
 def if_zero(value, then, otherwise):
     """``then`` where ``value`` is 0, else ``otherwise``: a config's choice that follows a number, as
-    ``${otm.if_zero:${model.coupling},exact,smc_reference}`` (the exact filter only without coupling)."""
+    ``${otm.if_zero:${model.coupling},exact,gibbs_reference}`` (the exact filter only without coupling)."""
     return then if value == 0 else otherwise
 
 

@@ -26,6 +26,8 @@ from protocol import (EVALUATION_SEEDS, FILTER_LABELS, TUNING_SEEDS, cell, cost_
                       run_filter)
 from seed_tables import run_jobs, write_docs_page
 
+from otm.filtering.filters import REFERENCES, reference_of
+
 
 @dataclass
 class Benchmark:
@@ -60,33 +62,36 @@ S1 = Benchmark(
     configs=[("N = 1000", [])], errors=["angle", "f"], calibration=["hpd50", "hpd90"], seeds=EVALUATION_SEEDS[:4],
     steps=20, command="make filter-seeds")
 
-#: the particles of the coupled torus's tempered-SMC reference (its cost: ~1.5 s a tick and simulation at d = 8)
-REFERENCE_N = 30_000
-
 TORUS = Benchmark(
     title="Filtering on the torus T^d under the evaluation protocol",
     intro=("d copies of the dynamic S1 example on T^d (each angle its own range reading; u = 0.1 known; 20 steps, "
            "10 simulations per seed), shipped recipe (`model=torus_dynamic`). With `model.coupling` > 0 each angle "
            "also turns towards its ring neighbours (Kuramoto), no product filter is exact, and the reference is a "
-           "tempered SMC with Metropolis moves (its accuracy: \"The reference\" below). The per-angle SIR runs "
-           "a SIR on each angle's own reading: exact without coupling."),
+           "tempered SMC over particle paths whose moves draw each angle's whole path exactly given the others "
+           "(`gibbs_reference`; its accuracy: \"The reference\" below). The per-angle SIR runs a SIR on each "
+           "angle's own reading: exact without coupling."),
     model="torus_dynamic", filters=["ot", "sir", "sir_reg", "sir_product", "enkf", "exact"],
     configs=[(f"d = {d}", [f"model.dim={d}"]) for d in (8, 16)]
-    + [("d = 8, coupling 0.3", ["model.dim=8", "model.coupling=0.3", f"filter.reference_particles={REFERENCE_N}"])],
+    + [("d = 8, coupling 0.3", ["model.dim=8", "model.coupling=0.3"])],
     errors=["angle", "f"], calibration=["hpd50", "hpd90"], seeds=EVALUATION_SEEDS[:1], steps=20,
-    filters_for={"d = 8, coupling 0.3": ["ot", "sir", "sir_reg", "sir_product", "enkf", "smc_reference"]},
+    filters_for={"d = 8, coupling 0.3": ["ot", "sir", "sir_reg", "sir_product", "enkf", "gibbs_reference"]},
     command="make scaling-filter",
-    checks=[("coupling 0: the reference against the exact filter",
-             ["model.dim=8", f"filter.reference_particles={REFERENCE_N}"], ["smc_reference", "exact"], [1000]),
-            ("coupling 0.3: the reference with twice its particles",
-             ["model.dim=8", "model.coupling=0.3", f"filter.reference_particles={2 * REFERENCE_N}"], ["smc_reference"],
-             [1000])],
-    checks_intro=(f"The coupled rows' reference is a tempered SMC sampler with {REFERENCE_N:,} particles and 5 "
-                  "Metropolis sweeps per tempering stage (`filter=smc_reference`). At coupling 0 the product grid "
-                  "filter is exact: the first check runs the reference there beside it (its ED / floor is to the "
-                  "exact posterior; 1 is as close as a second exact sample). The second reruns the coupled "
-                  "reference with twice its particles on the same simulations: its errors should match the "
-                  "coupled table's reference row."))
+    checks=[("coupling 0: the reference against the exact filter", ["model.dim=8"], ["gibbs_reference", "exact"],
+             [1000]),
+            ("coupling 0.3: the reference against twice its chains and sweeps", ["model.dim=8", "model.coupling=0.3"],
+             ["gibbs_reference_long", "gibbs_reference"], [1000])],
+    checks_intro=("The coupled rows' reference (`filter=gibbs_reference`, its defaults: `filter.reference_chains`, "
+                  "`filter.reference_sweeps`, `filter.reference_cells`) is a resample-move SMC over particle paths: "
+                  "at every reading the chains are reweighted in tempering stages (each keeping half the weight's "
+                  "effective sample size), resampled, and moved by draws of each angle's whole path given the "
+                  "others' (forward filtering, backward sampling on a grid), and by Metropolis moves that mirror "
+                  "blocks of neighbouring angles. At coupling 0 the product grid filter is exact: the first check "
+                  "runs the reference beside it (its ED / floor is to the exact posterior; 1 is as close as a second "
+                  "exact sample). With coupling no exact filter exists at d = 8: the second check runs it beside "
+                  "the same sampler with twice the chains and twice the sweeps (`gibbs_reference_long`), its ED / "
+                  "floor to that larger run. (At d = 2 with coupling 0.3, tests/test_gibbs_reference.py checks it "
+                  "against an exact joint grid filter.) A check passes with the error within the other's interval "
+                  "and ED / floor at most 2 (its upper 95% bound)."))
 
 LOCALIZATION = Benchmark(
     title="SE(2) localization under the evaluation protocol",
@@ -108,7 +113,7 @@ def run_seed(bench: Benchmark, label: str, overrides: list[str], seed: int, extr
     """One configuration at one seed: the main run and, per setup (with ``equal``), the SIR at equal wall
     time and simulations."""
     filters = filters or bench.filters_for.get(label, bench.filters)
-    reference = next((f for f in filters if f in ("exact", "smc_reference")), None)
+    reference = reference_of(filters)
     tag = re.sub(r"[^A-Za-z0-9._]+", "", label.replace(",", "_")) + f"_seed{seed}"   # a folder name
     base = [f"model={bench.model}", f"seed={seed}", *overrides, *extra]
     t0 = time.perf_counter()
@@ -131,7 +136,7 @@ def table(bench: Benchmark, results: list[dict], label: str, setup: str, equal: 
         return [f"(every run of {label} failed)"], {}
     filters = list(mains[0]["setups"][setup]["summary"])
     head = ["filter", *[f"{e} RMSE" for e in bench.errors]]
-    if any(f in ("exact", "smc_reference") for f in filters):
+    if reference_of(filters) is not None:
         head.append("ED / floor")
     head += [*bench.calibration, "s / run", "simulations / run"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -194,7 +199,7 @@ def verdict(bench: Benchmark, numbers: dict) -> str:
     for key, label in metrics:
         ot = numbers["ot"][key]
         others = {k: v[key] for k, v in numbers.items()
-                  if k not in ("ot", "exact", "smc_reference") and math.isfinite(v[key][0])}
+                  if k != "ot" and k not in REFERENCES and math.isfinite(v[key][0])}
         if not math.isfinite(ot[0]) or not others:
             continue
         best = min(others, key=lambda k: others[k][0])
@@ -207,20 +212,23 @@ def verdict(bench: Benchmark, numbers: dict) -> str:
 
 
 def reference_verdict(bench: Benchmark, numbers: dict) -> str:
-    """Whether the reference passes a check: beside the exact filter, the same error within the intervals
-    and an energy distance to the exact posterior within 2x the floor."""
-    ref, exact, e = numbers.get("smc_reference"), numbers.get("exact"), bench.errors[0]
-    if ref is None or exact is None:
+    """Whether a reference passes a check beside a better one (the exact filter, or its own larger run):
+    the same error within the intervals and an energy distance to the better one within 2x the floor."""
+    against = reference_of(list(numbers))
+    checked = next((k for k in numbers if k in REFERENCES and k != against), None)
+    e = bench.errors[0]
+    if against is None or checked is None:
         return ""
-    r, x, ed = ref[e], exact[e], ref["ed_over_floor"]
+    r, x, ed = numbers[checked][e], numbers[against][e], numbers[checked]["ed_over_floor"]
+    whose = f"{_name(against)}'s"
     agrees = r[1] <= x[2] and x[1] <= r[2]
     close = math.isfinite(ed[0]) and ed[2] <= 2.0
     if agrees and close:
-        return (f"The reference passes: {e} RMSE {r[0]:.3g} [{r[1]:.3g}, {r[2]:.3g}] against the exact filter's "
-                f"{x[0]:.3g} [{x[1]:.3g}, {x[2]:.3g}], ED / floor {ed[0]:.3g} [{ed[1]:.3g}, {ed[2]:.3g}].")
-    return (f"**The reference fails this check**: {e} RMSE {r[0]:.3g} [{r[1]:.3g}, {r[2]:.3g}] against the exact "
-            f"filter's {x[0]:.3g} [{x[1]:.3g}, {x[2]:.3g}], ED / floor {ed[0]:.3g} [{ed[1]:.3g}, {ed[2]:.3g}] to the "
-            f"exact posterior. At this size it is not an accurate posterior, so the coupled rows' ED / floor (to it) "
+        return (f"The reference passes: {e} RMSE {r[0]:.3g} [{r[1]:.3g}, {r[2]:.3g}] against {whose} "
+                f"{x[0]:.3g} [{x[1]:.3g}, {x[2]:.3g}], ED / floor {ed[0]:.3g} [{ed[1]:.3g}, {ed[2]:.3g}] to it.")
+    return (f"**The reference fails this check**: {e} RMSE {r[0]:.3g} [{r[1]:.3g}, {r[2]:.3g}] against {whose} "
+            f"{x[0]:.3g} [{x[1]:.3g}, {x[2]:.3g}], ED / floor {ed[0]:.3g} [{ed[1]:.3g}, {ed[2]:.3g}] to it. "
+            f"At this size it is not an accurate posterior, so the coupled rows' ED / floor (to it) "
             f"and its own row are not a bar; their errors against the truth stand.")
 
 
@@ -234,7 +242,7 @@ def plot(bench: Benchmark, panels: list[tuple[str, dict]], seeds: list[int], pat
                  f"{', '.join(map(str, seeds))}", (4.6 * len(metrics), 0.4 + 2.6 * len(panels)))
     axes = fig.subplots(len(panels), len(metrics), squeeze=False)
     for (title, numbers), row in zip(panels, axes):
-        names = [k for k in numbers if k not in ("exact", "smc_reference")]
+        names = [k for k in numbers if k not in REFERENCES]
         for ax, metric in zip(row, metrics):
             key = bench.errors[0] if metric.endswith("RMSE") else "ed_over_floor"
             ys = range(len(names))

@@ -31,7 +31,9 @@ EVALUATION_SEEDS = list(range(1000, 1010))
 FILTER_LABELS = {"ot": "OT", "abc": "ABC (OT's localised prior, no map)", "gaussian": "OT's Gaussian map (no network)",
                  "sir": "SIR (ESS < N/2)", "sir_reg": "regularised SIR", "sir_always": "SIR (resample every update)",
                  "sir_product": "per-angle SIR", "enkf": "EnKF (in the chart)", "iekf": "invariant EKF",
-                 "exact": "exact (grid)", "smc_reference": "reference (tempered SMC)"}
+                 "exact": "exact (grid)", "smc_reference": "reference (tempered SMC)",
+                 "gibbs_reference": "reference (path Gibbs)",
+                 "gibbs_reference_long": "reference, twice the chains and sweeps"}
 
 
 def run_filter(args: list[str], run_dir: Path, log=print) -> dict:

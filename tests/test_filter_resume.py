@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from otm import stopping
+from otm.filtering.filters import reference_of
 from otm.filtering import make_filters
 from otm.filtering.models import CircleRangeSensor, TorusRangeSensor
 from otm.filtering.sequential import FilterLoop, LoopInterrupted
@@ -14,7 +15,7 @@ from otm.filtering.sequential import FilterLoop, LoopInterrupted
 def _loop(filters_fn, sim, model):
     filters = filters_fn()
     gens = {k: torch.Generator().manual_seed(i + 7) for i, k in enumerate(filters)}
-    reference = next((k for k in ("exact", "smc_reference") if k in filters), None)
+    reference = reference_of(filters)
     return FilterLoop(model, sim, filters, gens, prior_seed=3, reference=reference, reference_ticks=[2, 5])
 
 
@@ -22,19 +23,19 @@ def _loop(filters_fn, sim, model):
                                            (3, "coupled torus")])
 def test_a_loop_stopped_at_a_tick_resumes_to_the_same_numbers(stop_at, case):
     # every filter that keeps state between ticks: weights (sir, sir_reg), per-angle weights (sir_product),
-    # tempering and proposal scales (smc_reference), the localised prior's draws (abc)
+    # tempering and proposal scales (smc_reference), the paths (gibbs_reference), the localised prior's draws (abc)
     if case == "circle":
         model = CircleRangeSensor(u_true=0.1)
         names = ["ot", "abc", "sir", "sir_reg", "sir_always", "enkf", "exact"]
     else:
         model = TorusRangeSensor(dim=2, u_true=0.1, coupling=0.3)
-        names = ["sir", "sir_product", "enkf", "smc_reference"]
+        names = ["gibbs_reference", "sir", "sir_product", "enkf", "smc_reference"]   # the stop comes in sir's update
     sim = model.simulate(3, 6, torch.Generator().manual_seed(0))
 
     def filters():
         return make_filters(names, particles=120, optimizer={"iterations": 5},
                             filter={"iterations_first": 20, "obs_per_particle": 4, "localise": 0.5,
-                                    "warm_start": True, "reference_particles": 400})
+                                    "warm_start": True, "reference_particles": 400, "reference_chains": 60})
 
     full = _loop(filters, sim, model).run()
 

@@ -117,14 +117,14 @@ def test_otm_filter_runs_the_torus_model_and_writes_the_reference_metrics(tmp_pa
                            f"hydra.run.dir={tmp_path / 'bad2'}"], capture_output=True, text=True, timeout=120)
     assert grid.returncode != 0 and "model.exact.n_grid=1: must be >= 2" in grid.stderr
     assert not math.isnan(s["mse_time_avg"]["exact"])
-    # coupled angles: the recipe's reference is the tempered SMC (no product filter is exact), as the user runs it
+    # coupled angles: the recipe's reference is the path-Gibbs SMC (no product filter is exact), as the user runs it
     coupled = tmp_path / "coupled"
-    proc = subprocess.run([*cmd[:5], "model.dim=2", "model.coupling=0.3", "filter.reference_particles=2000",
+    proc = subprocess.run([*cmd[:5], "model.dim=2", "model.coupling=0.3", "filter.reference_chains=200",
                            *cmd[6:-1], f"hydra.run.dir={coupled}"], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     c = json.loads((coupled / "metrics.json").read_text())["setups"]["default"]
-    assert set(c["mse_time_avg"]) == {"ot", "sir", "enkf", "smc_reference"}
-    assert set(c["ed_over_floor"]["ot"]) == {"1", "5"} and "smc_reference" not in c["ed_over_floor"]
+    assert set(c["mse_time_avg"]) == {"ot", "sir", "enkf", "gibbs_reference"}
+    assert set(c["ed_over_floor"]["ot"]) == {"1", "5"} and "gibbs_reference" not in c["ed_over_floor"]
 
 
 def test_the_iterations_rule_grows_with_the_dimension():

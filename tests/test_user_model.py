@@ -106,9 +106,10 @@ def test_every_filter_runs_on_a_model_written_here_and_tracks_the_exact_posterio
     filters = make_filters(list(FILTERS), particles=300, optimizer={"iterations": 30},
                            filter={"iterations_first": 200, "obs_per_particle": 5})
     # every filter runs on R^2 but those that need hooks it does not give: the exact grid filter and the
-    # per-angle SIR (a state of independent angles), the tempered SMC (a transition density)
+    # per-angle SIR (a state of independent angles), the tempered SMC (a transition density), the path-Gibbs
+    # references (a state of angles)
     refused = {k for k, f in filters.items() if f.supports(model)}
-    assert refused == {"exact", "sir_product", "smc_reference"}
+    assert refused == {"exact", "sir_product", "smc_reference", "gibbs_reference", "gibbs_reference_long"}
     out = run_filters(model, sim, {k: f for k, f in filters.items() if k not in refused})
     exact = kalman_means(sim)
     truth_err = {k: float(v["sq_dist"].mean().sqrt()) for k, v in out.sq_errors.items()}

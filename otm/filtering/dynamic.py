@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from otm import stopping
+from otm.filtering.filters import reference_of
 from otm.filtering.sequential import FilterLoop, LoopInterrupted
 from otm.filtering.setup import FilterSetup, generator, sub_seed
 from otm.filtering.state_space import Simulation
@@ -56,7 +57,7 @@ def simulate(setup: FilterSetup, u_assumed: float | None, sims: list[int], desc:
     filters = setup.filters(sub_seed(setup.seed, "networks", *tag))
     gens = {k: generator(setup.seed, k, *tag) for k in filters}
     f = setup.settings.filter
-    reference = next((k for k in ("exact", "smc_reference") if k in filters), None)
+    reference = reference_of(filters)
     loop = FilterLoop(setup.model, seen, filters, gens, prior_seed=sub_seed(setup.seed, "particles", *tag),
                       desc=desc or "filter", reference=reference,
                       reference_ticks=[t for t in f.ed_ticks if t <= sim.steps],
@@ -132,7 +133,7 @@ def summarise(model, sims: list[dict], filters: list[str], errors: list[str]) ->
     from otm.metrics import bootstrap_ci
 
     labels = model.error_labels
-    reference = next((k for k in ("exact", "smc_reference") if k in filters), None)
+    reference = reference_of(filters)
     out = {}
     for k in filters:
         row = {}

@@ -4,7 +4,7 @@ Every factory takes the same keyword arguments, all explicit and each a plain va
 settings group: ``particles`` (int), ``filter`` (:class:`~otm.settings.FilterSettings`), ``network``
 (:class:`~otm.settings.NetworkSettings`), ``optimizer`` (:class:`~otm.settings.OptimizerSettings`),
 ``exact`` (the model's ``model.exact`` sizes), ``seed``, ``device`` and ``compile``; it uses those it
-needs. The filter named ``exact`` (else ``smc_reference``) is the reference the others are scored
+needs. The first of :data:`REFERENCES` among a run's filters is the reference the others are scored
 against. A new filter is one :class:`~otm.filtering.sequential.SequentialFilter` class plus one
 registered factory here.
 """
@@ -15,6 +15,7 @@ from dataclasses import replace
 
 from otm.checks import ConfigError
 from otm.filtering.enkf import EnKFFilter
+from otm.filtering.gibbs_reference import PathGibbsFilter
 from otm.filtering.grid import ProductGridFilter
 from otm.filtering.iekf import InvariantEKF
 from otm.filtering.ot_filter import ABCFilter, GaussianMapFilter, OTFilter
@@ -26,6 +27,15 @@ from otm.settings import FilterConfig, FilterSettings, NetworkSettings, Optimize
 
 #: the most points the exact filter draws for a figure's snapshot
 SNAPSHOT_DRAWS = 4000
+
+#: the reference filters, in the order one is picked as the reference of a run that has several
+REFERENCES = ("exact", "gibbs_reference_long", "gibbs_reference", "smc_reference")
+
+
+def reference_of(names) -> str | None:
+    """The reference among the filters ``names`` (the first of :data:`REFERENCES` present), or None."""
+    return next((k for k in REFERENCES if k in names), None)
+
 
 #: name -> factory(**arguments above) -> SequentialFilter
 FILTERS: Registry = Registry("filter", "filter.filters")
@@ -54,6 +64,12 @@ FILTERS.register("sir_product", lambda *, particles, filter, **_: ProductSIRFilt
 # the reference where no exact filter exists: its own (large) number of particles
 FILTERS.register("smc_reference", lambda *, filter, **_: TemperedSMCFilter(filter.reference_particles,
                                                                            filter.reference_moves))
+FILTERS.register("gibbs_reference", lambda *, filter, **_: PathGibbsFilter(
+    filter.reference_chains, filter.reference_sweeps, filter.reference_cells))
+# the same sampler with twice the chains and twice the sweeps: run beside gibbs_reference, it is the reference
+# that checks it (`filter.filters=[gibbs_reference_long,gibbs_reference]`)
+FILTERS.register("gibbs_reference_long", lambda *, filter, **_: PathGibbsFilter(
+    2 * filter.reference_chains, 2 * filter.reference_sweeps, filter.reference_cells))
 FILTERS.register("enkf", lambda *, particles, **_: EnKFFilter(particles))
 FILTERS.register("iekf", lambda **_: InvariantEKF())
 # exact for models of independent angles (their grid hooks): cells per angle from model.exact.n_grid; its

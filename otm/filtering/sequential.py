@@ -213,11 +213,12 @@ def _reference_distances(model, filters: dict, reference: str, generator: torch.
         n = x.shape[1]
         if n not in draws:
             a = embed(ref.posterior_draws(n, generator))
-            # the floor is the expected distance of two independent n-point draws, 2 E|X - X'| / n,
-            # with E|X - X'| the mean over the draw's n (n - 1) distinct pairs (one realised distance
+            r = a.shape[1]      # fewer than n where the reference carries fewer points
+            # the floor is the expected distance of independent n- and r-point draws, E|X - X'| (1/n + 1/r),
+            # with E|X - X'| the mean over the draw's r (r - 1) distinct pairs (one realised distance
             # scatters by tens of percent)
-            pairs = torch.stack([torch.cdist(a[i], a[i]).sum() for i in range(a.shape[0])])  # run by run: n^2 each
-            draws[n] = (a, (2.0 * pairs / (n * (n - 1)) / n).cpu())
+            pairs = torch.stack([torch.cdist(a[i], a[i]).sum() for i in range(a.shape[0])])  # run by run: r^2 each
+            draws[n] = (a, (pairs / (r * (r - 1)) * (1.0 / n + 1.0 / r)).cpu())
             stopping.check()
         a, floor[name] = draws[n]
         ed[name] = energy_distances(embed(x), a).cpu()

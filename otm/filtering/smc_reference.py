@@ -25,6 +25,26 @@ from otm.filtering.sir import resample_indices, take
 MAX_STAGES = 64
 
 
+def next_tempering_step(loglik: torch.Tensor, beta: torch.Tensor, target_ess: float) -> torch.Tensor:
+    """The largest increments of beta (per run) that keep the effective sample size of the weights
+    step * loglik (K, N) at ``target_ess`` of the particles (the rest of the way to 1 where it allows)."""
+    n = loglik.shape[1]
+    lo = torch.zeros_like(beta)
+    hi = (1.0 - beta).clamp_min(0.0)
+
+    def ess(step):
+        w = torch.softmax(step[:, None] * loglik, dim=-1)
+        return 1.0 / (w * w).sum(-1)
+
+    ok = ess(hi) >= target_ess * n
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        good = ess(mid) >= target_ess * n
+        lo = torch.where(good, mid, lo)
+        hi = torch.where(good, hi, mid)
+    return torch.where(ok, (1.0 - beta).clamp_min(0.0), lo.clamp_min(1e-12))
+
+
 class TemperedSMCFilter(ParticleFilter):
     """The reference: ``particles`` (say 10^5) moved through tempering stages with ``moves`` Metropolis
     sweeps each; the proposal's scale per run and dimension follows the particles' spread, adapted
@@ -69,7 +89,7 @@ class TemperedSMCFilter(ParticleFilter):
         beta = torch.zeros(k, dtype=torch.float64)
         stages = 0
         while bool((beta < 1).any()) and stages < MAX_STAGES:
-            step = self._next_step(loglik, beta)
+            step = next_tempering_step(loglik, beta, self.target_ess)
             beta_new = (beta + step).clamp_max(1.0)
             idx = resample_indices((beta_new - beta)[:, None] * loglik, self.generator)
             x = take(x, idx)
@@ -82,24 +102,6 @@ class TemperedSMCFilter(ParticleFilter):
             stages += 1
         self.stages.append(stages)
         self.x = x
-
-    def _next_step(self, loglik: torch.Tensor, beta: torch.Tensor) -> torch.Tensor:
-        """The largest increments of beta (per run) that keep the ESS at ``target_ess`` of the particles."""
-        n = loglik.shape[1]
-        lo = torch.zeros_like(beta)
-        hi = (1.0 - beta).clamp_min(0.0)
-
-        def ess(step):
-            w = torch.softmax(step[:, None] * loglik, dim=-1)
-            return 1.0 / (w * w).sum(-1)
-
-        ok = ess(hi) >= self.target_ess * n
-        for _ in range(40):
-            mid = 0.5 * (lo + hi)
-            good = ess(mid) >= self.target_ess * n
-            lo = torch.where(good, mid, lo)
-            hi = torch.where(good, hi, mid)
-        return torch.where(ok, (1.0 - beta).clamp_min(0.0), lo.clamp_min(1e-12))
 
     def _move(self, x: torch.Tensor, y: torch.Tensor, beta: torch.Tensor) -> torch.Tensor:
         m, g = self.model.manifold, self.generator

@@ -2,8 +2,8 @@
 # The filter recipe of model=torus_dynamic (picked by its name, conf/filter.yaml; docs/scaling-filter.md).
 filter:
   particles: 1000
-  # the reference: the exact product grid filter for independent angles, a tempered SMC when they are coupled
-  filters: [ot, sir, enkf, "${otm.if_zero:${model.coupling},exact,smc_reference}"]
+  # the reference: the exact product grid filter for independent angles, the path-Gibbs SMC when they are coupled
+  filters: [ot, sir, enkf, "${otm.if_zero:${model.coupling},exact,gibbs_reference}"]
   recentre: true         # the posteriors contract to ~0.2 rad per angle: standardise the maps on each step's particles
   innovation: true       # the networks also read y - h(theta): near the posterior the map is close to linear in it
   fresh_draws: true      # train on fresh prior draws, one reading each: at d = 16 the particles' own pairs

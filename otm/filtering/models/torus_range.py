@@ -66,6 +66,7 @@ class TorusRangeSensor(RangeWalk, StateSpaceModel):
         self.process_std, self.u_true, self.coupling = float(process_std), float(u_true), float(coupling)
         # the exact product filter's hooks hold only while the angles move independently
         self.grid_angles = self.dim if self.coupling == 0 else None
+        self.gibbs_angles = self.dim
         self.manifold = Torus(self.dim)
 
     @classmethod
@@ -77,21 +78,27 @@ class TorusRangeSensor(RangeWalk, StateSpaceModel):
         """The coupling's turn of every angle, coupling (sin(theta_{i+1} - theta_i) + sin(theta_{i-1} - theta_i))."""
         return self.coupling * (torch.sin(x.roll(-1, -1) - x) + torch.sin(x.roll(1, -1) - x))
 
+    @staticmethod
+    def angle_mirror(theta: torch.Tensor) -> torch.Tensor:
+        """The range sensor's symmetry, theta -> -theta: every angle's reading has the same law at both."""
+        return wrap_angle(-theta)
+
+    def transition_mean(self, x_prev: torch.Tensor, u) -> torch.Tensor:
+        """Every angle's next value before its noise, theta + u + the coupling's turn: (K, n, d)."""
+        u = torch.as_tensor(0.0 if u is None else u, dtype=x_prev.dtype, device=x_prev.device)
+        if u.dim():
+            u = u.reshape(u.shape[0], *([1] * (x_prev.dim() - 1)))
+        return x_prev + u + (self.drift(x_prev) if self.coupling else 0.0)
+
     def propagate(self, x, u, generator=None):
         if self.coupling == 0:
             return super().propagate(x, u, generator)
-        u = torch.as_tensor(0.0 if u is None else u, dtype=x.dtype, device=x.device)
-        if u.dim():
-            u = u.reshape(u.shape[0], *([1] * (x.dim() - 1)))
         xi = torch.randn(x.shape, generator=generator, dtype=x.dtype, device=x.device)
-        return wrap_angle(x + u + self.drift(x) + self.process_std * xi)
+        return wrap_angle(self.transition_mean(x, u) + self.process_std * xi)
 
     def transition_log_density(self, x_prev: torch.Tensor, x: torch.Tensor, u) -> torch.Tensor:
         """log p(theta_t = x | theta_{t-1} = x_prev) summed over the angles: (...), for points (..., d)."""
-        u = torch.as_tensor(0.0 if u is None else u, dtype=torch.float64, device=x.device)
-        if u.dim():
-            u = u.reshape(u.shape[0], *([1] * (x.dim() - 1)))
-        mean = x_prev.double() + u + (self.drift(x_prev.double()) if self.coupling else 0.0)
+        mean = self.transition_mean(x_prev.double(), u)
         return wrapped_normal_log_density(x.double(), mean, self.process_std).sum(-1)
 
     def angle_log_likelihoods(self, y: torch.Tensor, x: torch.Tensor) -> torch.Tensor:

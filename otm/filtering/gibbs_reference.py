@@ -1,0 +1,283 @@
+"""A reference posterior for coupled angles: resample-move SMC over particle paths, the moves exact
+block-Gibbs draws of each angle's whole path on a grid.
+
+For a state of d angles, each moving as theta_i' = mean_i(theta) + xi_i with xi_i ~ N(0, process_std^2)
+wrapped, and each read by its own sensor, the posterior of one angle's path theta_{0:t, k} given the
+other angles' paths is a hidden Markov chain on the circle: its own reading and the moves of the
+angles whose mean depends on it at every tick (unary terms), its own move between ticks (a pairwise
+term). Forward filtering on ``n_grid`` cells and backward sampling draw that path exactly up to the
+grid, every mirror image and mode of it included, which local Metropolis moves do not reach (the range
+sensor cannot tell theta from -theta). At every measurement the paths, extended by one propagation,
+are weighed by the new reading and resampled (systematically), then every angle's path is drawn in
+turn, ``sweeps`` times: the moves leave the path posterior invariant and the resampling gives the
+modes their weights, which the moves alone mix slowly where the coupling locks the angles together.
+With independent angles one sweep is an exact draw, so the check against the product grid filter
+tests the grid, the likelihoods and the moves; with coupling, tests/test_gibbs_reference.py checks
+it against an exact joint grid filter of two angles, and `make scaling-filter` ("The reference")
+against a run of itself with twice the chains and sweeps.
+
+A model opts in with :class:`PathGibbsModel`'s hooks; the prior of every angle is uniform (as the exact
+grid filter's).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from otm import stopping
+from otm.filtering.sequential import ParticleFilter
+from otm.filtering.sir import resample_indices, take
+from otm.filtering.smc_reference import MAX_STAGES, next_tempering_step
+from otm.manifolds.circle import TWO_PI, angle_diff, wrap_angle
+
+#: chains of one run moved together: bounds the (runs, chains x cells, angles) slices in memory
+CHUNK = 256
+
+
+class PathGibbsModel:
+    """The hooks :class:`PathGibbsFilter` needs (a model class implements them; no base class needed)."""
+
+    #: the number of angles of the state; its points are the angles, (..., gibbs_angles)
+    gibbs_angles: int = 1
+    #: the std of every angle's wrapped-normal process noise
+    process_std: float = 0.1
+
+    def transition_mean(self, x_prev: torch.Tensor, u: torch.Tensor | None) -> torch.Tensor:
+        """Every angle's next value before its noise, x_prev (K, n, d), u (K, input_dim): (K, n, d)."""
+        raise NotImplementedError
+
+    def angle_log_likelihoods(self, y: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """log p(y_i | theta_i) of each angle's own reading: (K, n, d) for points (K, n, d), y (K, d)."""
+        raise NotImplementedError
+
+
+def _has_hooks(model) -> bool:
+    return isinstance(getattr(model, "gibbs_angles", None), int) and isinstance(
+        getattr(model, "process_std", None), float) and all(
+        callable(getattr(model, h, None)) for h in ("transition_mean", "angle_log_likelihoods"))
+
+
+def wrapped_normal_log(diff: torch.Tensor, std: float) -> torch.Tensor:
+    """log WN(0, std^2) at angle differences: the nearest image alone, exact to round-off for std < 0.5."""
+    z = angle_diff(diff, torch.zeros((), dtype=diff.dtype)) / std
+    return -0.5 * z * z - math.log(std * math.sqrt(2.0 * math.pi))
+
+
+class PathGibbsFilter(ParticleFilter):
+    """The reference: ``particles`` Gibbs chains per run over the paths, ``sweeps`` sweeps over the
+    angles at every measurement, each angle's path (its last ``window`` states; earlier ones stay as
+    they are) drawn on ``n_grid`` cells."""
+
+    name = "gibbs_reference"
+    state_keys = (*ParticleFilter.state_keys, "path", "inputs", "readings", "stages")
+
+    def __init__(self, particles: int, sweeps: int = 1, n_grid: int = 128, window: int = 64):
+        super().__init__(particles)
+        self.sweeps, self.n_grid, self.window = int(sweeps), int(n_grid), int(window)
+        self.path: torch.Tensor | None = None
+        self.inputs: list = []
+        self.readings: list = []
+
+    def supports(self, model):
+        if not _has_hooks(model) or model.process_std >= 0.5:
+            return ("the Gibbs path reference needs a state of angles with wrapped-normal process noise (std < 0.5) "
+                    "and a reading per angle: the model's gibbs_angles, process_std, transition_mean and "
+                    "angle_log_likelihoods (otm.filtering.gibbs_reference)")
+        return None
+
+    def memory_needs(self, model, runs):
+        # the paths, and one chunk's messages (cells x window, float64) and mean evaluations
+        d, g = model.gibbs_angles, self.n_grid
+        paths = 2 * runs * self.n * (self.window + 1) * d * 8
+        chunk = runs * CHUNK * g * (2 * self.window + 3 * d) * 8
+        return [("filter.reference_chains", self.n, paths + chunk)]
+
+    def start(self, model, sim, generator, prior_generator=None):
+        super().start(model, sim, generator, prior_generator)
+        self.path = self.x.double().unsqueeze(2)                                  # (K, M, 1, d)
+        self.inputs, self.readings, self.stages = [], [], []
+        g = self.n_grid
+        self.cells = torch.arange(g, dtype=torch.float64) * (TWO_PI / g)
+        kern = wrapped_normal_log(self.cells, model.process_std)
+        self.kernel_fft = torch.fft.rfft(torch.softmax(kern, -1))
+        self.dependents = self._dependents(model)
+        self.blocks = self._blocks(self.dependents) if callable(getattr(model, "angle_mirror", None)) else []
+
+    @staticmethod
+    def _dependents(model) -> list[torch.Tensor]:
+        """For every angle k the other angles whose mean moves with it (probed at random states)."""
+        d = model.gibbs_angles
+        probe = torch.rand(1, 4, d, dtype=torch.float64, generator=torch.Generator().manual_seed(0)) * TWO_PI
+        base = model.transition_mean(probe, None)
+        out = []
+        for k in range(d):
+            moved = probe.clone()
+            moved[..., k] += 0.37
+            changed = (angle_diff(model.transition_mean(moved, None), base).abs() > 1e-12).any(1)[0]
+            changed[k] = False
+            out.append(torch.nonzero(changed).flatten())
+        return out
+
+    def predict(self, u):
+        super().predict(u)
+        self.path = torch.cat([self.path, self.x.double().unsqueeze(2)], 2)
+        self.inputs.append(u)
+        self.readings.append(None)
+
+    def update(self, y):
+        self.readings[-1] = y
+        k, m, t1, d = self.path.shape
+        # each state's reading's log-likelihood at every cell, every angle: (K, G, d) or None
+        cells = self.cells[None, :, None].expand(k, self.n_grid, d)
+        self._lik = [None] + [None if r is None else self.model.angle_log_likelihoods(r, cells).double()
+                              for r in self.readings]
+        # tempering: the new reading enters as p(y | x)^beta, beta rising by steps that keep half the chains'
+        # weight (the chains resampled systematically at each), so that no one resampling collapses them
+        # onto a few paths; between steps the last two states move, at beta = 1 the whole paths
+        self.beta = torch.zeros(k, dtype=torch.float64)
+        stages = 0
+        while bool((self.beta < 1).any()) and stages < MAX_STAGES:
+            loglik = self.model.angle_log_likelihoods(y, self.path[:, :, -1]).double().sum(-1)
+            beta = (self.beta + next_tempering_step(loglik, self.beta, 0.5)).clamp_max(1.0)
+            self.path = take(self.path, resample_indices((beta - self.beta)[:, None] * loglik, self.generator))
+            self.beta = beta
+            stages += 1
+            final = bool((beta >= 1).all())
+            self._move(sweeps=self.sweeps if final else 1, window=self.window if final else 1, mirror=final)
+        self.stages.append(stages)
+        self.count("likelihoods", m * stages * self.n_grid * 2 + m * self.sweeps * self.n_grid * min(t1, self.window + 1))
+        self.x = self.path[:, :, -1].to(torch.get_default_dtype())
+
+    def _move(self, sweeps: int, window: int, mirror: bool) -> None:
+        """``sweeps`` Gibbs sweeps over the angles, each angle's last ``window`` + 1 states drawn, then (with
+        ``mirror``) the mirror moves; chunk by chunk of the chains."""
+        chunks = []
+        for lo in range(0, self.path.shape[1], CHUNK):
+            p = self.path[:, lo:lo + CHUNK].clone()
+            for _ in range(sweeps):
+                for angle in torch.randperm(self.model.gibbs_angles, generator=self.generator).tolist():
+                    stopping.check()
+                    self._draw_angle_path(p, angle, window)
+                if mirror:
+                    self._mirror_moves(p)
+            chunks.append(p)
+        self.path = torch.cat(chunks, 1)
+
+    def _path_log_density(self, p: torch.Tensor) -> torch.Tensor:
+        """log of the path posterior up to a constant, for the chains' paths p (K, C, T + 1, d): (K, C)."""
+        m, out = self.model, 0.0
+        for s in range(p.shape[2] - 1):
+            out = out + m.transition_log_density(p[:, :, s], p[:, :, s + 1], self.inputs[s]).double()
+            if self.readings[s] is not None:
+                out = out + m.angle_log_likelihoods(self.readings[s], p[:, :, s + 1]).double().sum(-1)
+        return out
+
+    def _mirror_moves(self, p: torch.Tensor) -> None:
+        """Metropolis moves that apply the model's reading symmetry (``angle_mirror``, an involution of each
+        angle) to a block of angles over the whole path, in place: the blocks are the balls of every radius
+        around every angle in the graph of which angles' moves depend on which. Where the coupling locks
+        neighbours together, no one angle's path can flip alone; a block can."""
+        if not self.blocks:
+            return
+        current = self._path_log_density(p)
+        for block in self.blocks:
+            prop = p.clone()
+            prop[..., block] = self.model.angle_mirror(p[..., block])
+            cand = self._path_log_density(prop)
+            accept = torch.rand(current.shape, generator=self.generator, dtype=torch.float64).log() < cand - current
+            p[accept] = prop[accept]
+            current = torch.where(accept, cand, current)
+
+    @staticmethod
+    def _blocks(dependents: list[torch.Tensor]) -> list[torch.Tensor]:
+        """The balls {j : dist(k, j) <= r} of the dependence graph, every centre k and radius r, distinct."""
+        d = len(dependents)
+        adj = [set(x.tolist()) for x in dependents]
+        for k in range(d):
+            for j in adj[k]:
+                adj[j].add(k)
+        balls = []
+        for k in range(d):
+            ball, frontier = {k}, {k}
+            while True:
+                if sorted(ball) not in balls:
+                    balls.append(sorted(ball))
+                frontier = {j for i in frontier for j in adj[i]} - ball
+                if not frontier:
+                    break
+                ball |= frontier
+        return [torch.tensor(b) for b in balls]
+
+    def _slice_terms(self, p: torch.Tensor, angle: int, s: int):
+        """At state s of the chains' paths p (K, C, T + 1, d), for angle ``angle`` set to every cell: its own
+        mean at s + 1 (K, C, G) and the log-density of its dependents' moves to s + 1 (K, C, G)."""
+        kk, c, _, d = p.shape
+        g = self.n_grid
+        # in single precision: the means' round-off (~1e-7 rad) is far below a cell
+        x = p[:, :, s].float().unsqueeze(2).expand(kk, c, g, d).clone()
+        x[..., angle] = self.cells.float()
+        u = self.inputs[s]
+        mean = self.model.transition_mean(x.reshape(kk, c * g, d), None if u is None else u.float())
+        mean = mean.reshape(kk, c, g, d)
+        dep = self.dependents[angle]
+        nxt = p[:, :, s + 1].unsqueeze(2)
+        unary = wrapped_normal_log(nxt[..., dep] - mean[..., dep].double(), self.model.process_std).sum(-1)
+        return mean[..., angle].double(), unary
+
+    def _draw_angle_path(self, p: torch.Tensor, angle: int, window: int) -> None:
+        """Replace angle ``angle``'s path in the chains p (K, C, T + 1, d) by a draw of its conditional
+        (forward filtering on the cells, backward sampling), in place."""
+        kk, c, t1, _ = p.shape
+        g, std, dx = self.n_grid, self.model.process_std, TWO_PI / self.n_grid
+        s0 = max(0, t1 - 1 - window)
+        alphas, means = [], []
+        for s in range(s0, t1):
+            logp = torch.zeros(kk, c, g, dtype=torch.float64)
+            if self._lik[s] is not None:     # the last reading tempered (beta)
+                lik = self._lik[s][:, None, :, angle]
+                logp = logp + (lik * self.beta[:, None, None] if s == t1 - 1 else lik)
+            if s > s0:
+                logp = logp + self._push(alphas[-1], means[-1]).clamp_min(1e-300).log()
+            elif s0 > 0:       # the state before the window stays: its move into the window
+                start = self.model.transition_mean(p[:, :, s0 - 1], self.inputs[s0 - 1]).double()[..., angle]
+                logp = logp + wrapped_normal_log(self.cells - start[..., None], std)
+            if s < t1 - 1:
+                mean, unary = self._slice_terms(p, angle, s)
+                logp = logp + unary
+                means.append(mean)
+            alphas.append(torch.softmax(logp, -1))
+        # backward sampling, each state uniform in its cell
+        new = [self._in_cell(self._draw_cell(alphas[-1]), dx)]
+        for s in range(t1 - 2, s0 - 1, -1):
+            w = alphas[s - s0].clamp_min(1e-300).log() + wrapped_normal_log(new[-1][..., None] - means[s - s0], std)
+            new.append(self._in_cell(self._draw_cell(torch.softmax(w, -1)), dx))
+        p[:, :, s0:, angle] = torch.stack(new[::-1], 2)
+
+    def _draw_cell(self, prob: torch.Tensor) -> torch.Tensor:
+        """One cell per chain from its probabilities (..., G), by the inverse of their running sum."""
+        cdf = prob.cumsum(-1)
+        u = torch.rand(prob.shape[:-1], generator=self.generator, dtype=prob.dtype)[..., None] * cdf[..., -1:]
+        return torch.searchsorted(cdf, u).squeeze(-1).clamp_max(prob.shape[-1] - 1)
+
+    def _in_cell(self, idx: torch.Tensor, dx: float) -> torch.Tensor:
+        jitter = torch.rand(idx.shape, generator=self.generator, dtype=torch.float64) - 0.5
+        return wrap_angle((idx.double() + jitter) * dx)
+
+    def _push(self, alpha: torch.Tensor, mean: torch.Tensor) -> torch.Tensor:
+        """The next state's predictive on the cells: each cell's mass put at its mean (split linearly between
+        the two cells around it), then spread by the wrapped-normal noise (a circular convolution)."""
+        g = self.n_grid
+        q = wrap_angle(mean) * (g / TWO_PI)
+        lo = torch.floor(q)
+        frac = q - lo
+        lo = lo.long() % g
+        out = torch.zeros_like(alpha)
+        out.scatter_add_(-1, lo, alpha * (1.0 - frac))
+        out.scatter_add_(-1, (lo + 1) % g, alpha * frac)
+        return torch.fft.irfft(torch.fft.rfft(out, dim=-1) * self.kernel_fft, n=g, dim=-1)
+
+    @property
+    def diagnostics(self):
+        return {"sweeps": self.sweeps, "n_grid": self.n_grid, "window": self.window, "stages": self.stages}
