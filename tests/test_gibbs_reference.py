@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 
 from otm.filtering import make_filters
@@ -76,6 +77,7 @@ def joint_grid_posterior(model: TorusRangeSensor, sim, ticks: int, cells: int) -
     return p, pts
 
 
+@pytest.mark.slow
 def test_with_coupling_the_sweeps_draw_the_joint_grid_posterior_of_two_angles():
     model = TorusRangeSensor(dim=2, coupling=0.3)
     sim = model.simulate(3, 4, G().manual_seed(5))
@@ -102,3 +104,13 @@ def test_the_long_reference_has_twice_the_chains_and_sweeps():
                       filter={"reference_chains": 30, "reference_sweeps": 3})
     assert (fs["gibbs_reference"].n, fs["gibbs_reference"].sweeps) == (30, 3)
     assert (fs["gibbs_reference_long"].n, fs["gibbs_reference_long"].sweeps) == (60, 6)
+
+
+@pytest.mark.slow
+def test_past_its_window_the_path_keeps_an_anchor_and_the_posterior():
+    model = TorusRangeSensor(dim=2, coupling=0.0)
+    sim = model.simulate(3, 8, G().manual_seed(2))
+    gibbs = run(PathGibbsFilter(800, window=2), model, sim, 8)
+    assert gibbs.anchored and gibbs.path.shape[2] == 4 and len(gibbs.inputs) == len(gibbs.readings) == 3
+    exact = run(ProductGridFilter(n_grid=2048), model, sim, 8)
+    agree(gibbs.x, moments(exact.posterior_draws(200_000, G().manual_seed(1))).mean(1))

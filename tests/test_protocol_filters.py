@@ -113,9 +113,10 @@ def _moment_gap(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 
 @pytest.mark.slow
-def test_the_tempered_smc_reference_agrees_with_the_exact_filter_and_with_itself():
+def test_the_tempered_smc_reference_agrees_with_the_exact_filter():
     """Monte-Carlo error only: measured 0.01-0.05 at 50 000 particles over three ticks (0.01 for a plain
-    SIR with 400 000); the bars are twice that."""
+    SIR with 400 000); the bar is twice that. (The coupled torus's reference is gibbs_reference, checked
+    with coupling in tests/test_gibbs_reference.py.)"""
     model = TorusRangeSensor(dim=3)
     sim = model.simulate(4, 3, torch.Generator().manual_seed(7))
     smc, exact = TemperedSMCFilter(50_000), ProductGridFilter(2048)
@@ -123,13 +124,6 @@ def test_the_tempered_smc_reference_agrees_with_the_exact_filter_and_with_itself
     g = torch.Generator().manual_seed(0)
     gap = _moment_gap(smc.posterior_draws(50_000, g), exact.posterior_draws(50_000, g))
     assert bool((gap < 0.1).all()), gap
-    coupled = TorusRangeSensor(dim=3, coupling=0.3)
-    sim = coupled.simulate(3, 3, torch.Generator().manual_seed(8))
-    small, large = TemperedSMCFilter(25_000), TemperedSMCFilter(50_000)
-    run_filters(coupled, sim, {"smc": small})
-    run_filters(coupled, sim, {"smc": large})
-    gap = _moment_gap(small.posterior_draws(50_000, g), large.posterior_draws(50_000, g))
-    assert bool((gap < 0.12).all()), gap
 
 
 def test_the_exact_filter_is_calibrated_and_the_intervals_cover():

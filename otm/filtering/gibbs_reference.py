@@ -52,6 +52,17 @@ class PathGibbsModel:
         """log p(y_i | theta_i) of each angle's own reading: (K, n, d) for points (K, n, d), y (K, d)."""
         raise NotImplementedError
 
+    # optional, both or neither: the mirror moves
+    def path_mirror(self, path: torch.Tensor, inputs: list) -> torch.Tensor:
+        """An involution of paths (K, C, T + 1, d), applied angle by angle, that maps a path onto another
+        mode of the posterior (for a range sensor: the last state theta -> -theta, the earlier ones such
+        that the path moves as the original does); ``inputs``: the T inputs between the states."""
+        raise NotImplementedError
+
+    def transition_log_density(self, x_prev: torch.Tensor, x: torch.Tensor, u) -> torch.Tensor:
+        """log p(x | x_prev) summed over the angles: (K, n) for points (K, n, d)."""
+        raise NotImplementedError
+
 
 def _has_hooks(model) -> bool:
     return isinstance(getattr(model, "gibbs_angles", None), int) and isinstance(
@@ -66,12 +77,13 @@ def wrapped_normal_log(diff: torch.Tensor, std: float) -> torch.Tensor:
 
 
 class PathGibbsFilter(ParticleFilter):
-    """The reference: ``particles`` Gibbs chains per run over the paths, ``sweeps`` sweeps over the
-    angles at every measurement, each angle's path (its last ``window`` states; earlier ones stay as
-    they are) drawn on ``n_grid`` cells."""
+    """The reference: ``particles`` chains per run over the paths, ``sweeps`` Gibbs sweeps over the angles
+    at every measurement once its tempering reaches the reading, each angle's path drawn on ``n_grid``
+    cells. The paths hold their last ``window`` + 1 states and, past that many ticks, the state before
+    them as a fixed anchor (memory and time per tick stay bounded in long runs)."""
 
     name = "gibbs_reference"
-    state_keys = (*ParticleFilter.state_keys, "path", "inputs", "readings", "stages")
+    state_keys = (*ParticleFilter.state_keys, "path", "inputs", "readings", "stages", "anchored")
 
     def __init__(self, particles: int, sweeps: int = 1, n_grid: int = 128, window: int = 64):
         super().__init__(particles)
@@ -90,20 +102,21 @@ class PathGibbsFilter(ParticleFilter):
     def memory_needs(self, model, runs):
         # the paths, and one chunk's messages (cells x window, float64) and mean evaluations
         d, g = model.gibbs_angles, self.n_grid
-        paths = 2 * runs * self.n * (self.window + 1) * d * 8
+        paths = 2 * runs * self.n * (self.window + 2) * d * 8
         chunk = runs * CHUNK * g * (2 * self.window + 3 * d) * 8
         return [("filter.reference_chains", self.n, paths + chunk)]
 
     def start(self, model, sim, generator, prior_generator=None):
         super().start(model, sim, generator, prior_generator)
         self.path = self.x.double().unsqueeze(2)                                  # (K, M, 1, d)
-        self.inputs, self.readings, self.stages = [], [], []
+        self.inputs, self.readings, self.stages, self.anchored = [], [], [], False
         g = self.n_grid
         self.cells = torch.arange(g, dtype=torch.float64) * (TWO_PI / g)
         kern = wrapped_normal_log(self.cells, model.process_std)
         self.kernel_fft = torch.fft.rfft(torch.softmax(kern, -1))
         self.dependents = self._dependents(model)
-        self.blocks = self._blocks(self.dependents) if callable(getattr(model, "angle_mirror", None)) else []
+        mirrors = all(callable(getattr(model, h, None)) for h in ("path_mirror", "transition_log_density"))
+        self.blocks = self._blocks(self.dependents) if mirrors else []
 
     @staticmethod
     def _dependents(model) -> list[torch.Tensor]:
@@ -125,6 +138,10 @@ class PathGibbsFilter(ParticleFilter):
         self.path = torch.cat([self.path, self.x.double().unsqueeze(2)], 2)
         self.inputs.append(u)
         self.readings.append(None)
+        if self.path.shape[2] > self.window + 2:
+            # the moves reach the last window + 1 states; the one before stays as their anchor, older ones go
+            self.path, self.inputs, self.readings = self.path[:, :, 1:], self.inputs[1:], self.readings[1:]
+            self.anchored = True
 
     def update(self, y):
         self.readings[-1] = y
@@ -147,7 +164,9 @@ class PathGibbsFilter(ParticleFilter):
             final = bool((beta >= 1).all())
             self._move(sweeps=self.sweeps if final else 1, window=self.window if final else 1, mirror=final)
         self.stages.append(stages)
-        self.count("likelihoods", m * stages * self.n_grid * 2 + m * self.sweeps * self.n_grid * min(t1, self.window + 1))
+        # the chains' weights at every stage, the grid's tables, and the mirror moves' path densities
+        self.count("likelihoods", m * stages + self.n_grid * len(self.readings)
+                   + m * self.sweeps * len(self.blocks) * len(self.readings))
         self.x = self.path[:, :, -1].to(torch.get_default_dtype())
 
     def _move(self, sweeps: int, window: int, mirror: bool) -> None:
@@ -175,16 +194,18 @@ class PathGibbsFilter(ParticleFilter):
         return out
 
     def _mirror_moves(self, p: torch.Tensor) -> None:
-        """Metropolis moves that apply the model's reading symmetry (``angle_mirror``, an involution of each
-        angle) to a block of angles over the whole path, in place: the blocks are the balls of every radius
-        around every angle in the graph of which angles' moves depend on which. Where the coupling locks
-        neighbours together, no one angle's path can flip alone; a block can."""
+        """Metropolis moves that apply the model's path symmetry (``path_mirror``, an involution) to a block
+        of angles, in place: the blocks are the balls of every radius around every angle in the graph of
+        which angles' moves depend on which. Where the coupling locks neighbours together, no one angle's
+        path can flip alone; a block can."""
         if not self.blocks:
             return
         current = self._path_log_density(p)
+        first = int(self.anchored)            # an anchor state stays
         for block in self.blocks:
+            mirrored = self.model.path_mirror(p[:, :, first:], self.inputs[first:])
             prop = p.clone()
-            prop[..., block] = self.model.angle_mirror(p[..., block])
+            prop[:, :, first:, block] = mirrored[..., block].to(p.dtype)
             cand = self._path_log_density(prop)
             accept = torch.rand(current.shape, generator=self.generator, dtype=torch.float64).log() < cand - current
             p[accept] = prop[accept]
@@ -231,7 +252,7 @@ class PathGibbsFilter(ParticleFilter):
         (forward filtering on the cells, backward sampling), in place."""
         kk, c, t1, _ = p.shape
         g, std, dx = self.n_grid, self.model.process_std, TWO_PI / self.n_grid
-        s0 = max(0, t1 - 1 - window)
+        s0 = max(int(self.anchored), t1 - 1 - window)
         alphas, means = [], []
         for s in range(s0, t1):
             logp = torch.zeros(kk, c, g, dtype=torch.float64)

@@ -78,10 +78,16 @@ class TorusRangeSensor(RangeWalk, StateSpaceModel):
         """The coupling's turn of every angle, coupling (sin(theta_{i+1} - theta_i) + sin(theta_{i-1} - theta_i))."""
         return self.coupling * (torch.sin(x.roll(-1, -1) - x) + torch.sin(x.roll(1, -1) - x))
 
-    @staticmethod
-    def angle_mirror(theta: torch.Tensor) -> torch.Tensor:
-        """The range sensor's symmetry, theta -> -theta: every angle's reading has the same law at both."""
-        return wrap_angle(-theta)
+    def path_mirror(self, path: torch.Tensor, inputs: list) -> torch.Tensor:
+        """The range sensor's symmetry carried along paths (K, C, T + 1, d) with the T inputs between their
+        states: the last state theta_T -> -theta_T, each earlier one -theta_s - 2 (u_s + ... + u_{T-1}), the
+        mirror image moving at the same velocity. An involution; for the whole ring it keeps every move's
+        density too (the coupling depends on differences only), so the mirror mode is one move away."""
+        k = path.shape[0]
+        u = torch.stack([torch.zeros(k, dtype=torch.float64) if v is None else v.double().reshape(k, -1)[:, 0]
+                         for v in inputs], 1) if inputs else torch.zeros(k, 0, dtype=torch.float64)
+        after = torch.cat([u.flip(1).cumsum(1).flip(1), torch.zeros(k, 1, dtype=torch.float64)], 1)  # (K, T + 1)
+        return wrap_angle(-path.double() - 2.0 * after[:, None, :, None])
 
     def transition_mean(self, x_prev: torch.Tensor, u) -> torch.Tensor:
         """Every angle's next value before its noise, theta + u + the coupling's turn: (K, n, d)."""
