@@ -220,16 +220,19 @@ def reference_verdict(bench: Benchmark, numbers: dict) -> str:
     if against is None or checked is None:
         return ""
     r, x, ed = numbers[checked][e], numbers[against][e], numbers[checked]["ed_over_floor"]
-    whose = f"{_name(against)}'s"
+    whose = "the exact filter's" if against == "exact" else "the larger run's"
     agrees = r[1] <= x[2] and x[1] <= r[2]
     close = math.isfinite(ed[0]) and ed[2] <= 2.0
+    nums = (f"{e} RMSE {r[0]:.3g} [{r[1]:.3g}, {r[2]:.3g}] against {whose} {x[0]:.3g} [{x[1]:.3g}, {x[2]:.3g}], "
+            f"ED / floor {ed[0]:.3g} [{ed[1]:.3g}, {ed[2]:.3g}] to it")
     if agrees and close:
-        return (f"The reference passes: {e} RMSE {r[0]:.3g} [{r[1]:.3g}, {r[2]:.3g}] against {whose} "
-                f"{x[0]:.3g} [{x[1]:.3g}, {x[2]:.3g}], ED / floor {ed[0]:.3g} [{ed[1]:.3g}, {ed[2]:.3g}] to it.")
-    return (f"**The reference fails this check**: {e} RMSE {r[0]:.3g} [{r[1]:.3g}, {r[2]:.3g}] against {whose} "
-            f"{x[0]:.3g} [{x[1]:.3g}, {x[2]:.3g}], ED / floor {ed[0]:.3g} [{ed[1]:.3g}, {ed[2]:.3g}] to it. "
-            f"At this size it is not an accurate posterior, so the coupled rows' ED / floor (to it) "
-            f"and its own row are not a bar; their errors against the truth stand.")
+        return f"The reference passes: {nums}."
+    return (f"**The reference fails this check** (ED / floor at most 2): {nums}. "
+            + ("Its error against the truth agrees, but its draws are further from the other's than a second "
+               "sample would be: the rows' ED / floor (to it) carry an error of that size, so only differences "
+               "well above it are resolved; their errors against the truth stand." if agrees else
+               "At this size it is not an accurate posterior, so the rows' ED / floor (to it) and its own row "
+               "are not a bar; their errors against the truth stand."))
 
 
 def plot(bench: Benchmark, panels: list[tuple[str, dict]], seeds: list[int], path: Path) -> None:
@@ -317,8 +320,11 @@ def main() -> None:
                 said = reference_verdict(bench, numbers)
                 sections += [f"### {label}", "", said, "", *lines, ""]
                 if said.startswith("**The reference fails"):
-                    verdicts.append(f"- The reference fails its check ({label}, below): the ED / floor of the rows "
-                                    f"it scores is to an inaccurate posterior; their errors against the truth stand.")
+                    ed = numbers[next(k for k in numbers if k in REFERENCES and k != reference_of(list(numbers)))][
+                        "ed_over_floor"]
+                    verdicts.append(f"- The reference fails its check ({label}, below: ED / floor {ed[0]:.3g} "
+                                    f"[{ed[1]:.3g}, {ed[2]:.3g}] where 2 is the bar): the ED / floor of the rows it "
+                                    f"scores carries an error of that size; their errors against the truth stand.")
                 payload["configs"][f"{label}/{setup}"] = numbers
     summary = ["## Where the OT filter is the right choice, and where it is not", "",
                "From the rows below (value [95% interval]; \"ahead\" only where the intervals do not overlap):", "",

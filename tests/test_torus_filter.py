@@ -140,3 +140,22 @@ def test_the_iterations_rule_grows_with_the_dimension():
                                "--cfg", "job", "--resolve"], capture_output=True, text=True, timeout=120)
         assert proc.returncode == 0, proc.stderr[-2000:]
         assert OmegaConf.create(proc.stdout).filter.iterations_first == want
+
+
+def test_the_path_mirror_is_an_involution_that_keeps_the_readings_now_and_every_move_of_the_whole_ring():
+    model = TorusRangeSensor(dim=5, coupling=0.3)
+    sim = model.simulate(2, 6, G().manual_seed(4))
+    path = sim.truth.double().unsqueeze(1)                                        # (K, 1, T + 1, d)
+    inputs = [sim.inputs[:, t] for t in range(6)]
+    mirrored = model.path_mirror(path, inputs)
+    torch.testing.assert_close(model.path_mirror(mirrored, inputs), path % TWO_PI, rtol=0, atol=1e-12)
+    y = sim.observations[:, -1]
+    torch.testing.assert_close(model.angle_log_likelihoods(y, mirrored[:, :, -1]),
+                               model.angle_log_likelihoods(y, path[:, :, -1]))
+    moves = [model.transition_log_density(p[:, :, :-1], p[:, :, 1:], sim.inputs[:, 0]) for p in (path, mirrored)]
+    torch.testing.assert_close(moves[1], moves[0])
+    # one angle alone mirrored breaks its neighbours' moves
+    one = path.clone()
+    one[..., 2] = mirrored[..., 2]
+    assert bool((model.transition_log_density(one[:, :, :-1], one[:, :, 1:], sim.inputs[:, 0]).sum(-1)
+                 < moves[0].sum(-1) - 1.0).all())

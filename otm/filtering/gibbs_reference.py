@@ -1,20 +1,26 @@
-"""A reference posterior for coupled angles: resample-move SMC over particle paths, the moves exact
-block-Gibbs draws of each angle's whole path on a grid.
+"""A reference posterior for coupled angles: a tempered SMC over particle paths whose moves draw each
+angle's whole path exactly, given the others, on a grid.
 
 For a state of d angles, each moving as theta_i' = mean_i(theta) + xi_i with xi_i ~ N(0, process_std^2)
 wrapped, and each read by its own sensor, the posterior of one angle's path theta_{0:t, k} given the
 other angles' paths is a hidden Markov chain on the circle: its own reading and the moves of the
 angles whose mean depends on it at every tick (unary terms), its own move between ticks (a pairwise
 term). Forward filtering on ``n_grid`` cells and backward sampling draw that path exactly up to the
-grid, every mirror image and mode of it included, which local Metropolis moves do not reach (the range
-sensor cannot tell theta from -theta). At every measurement the paths, extended by one propagation,
-are weighed by the new reading and resampled (systematically), then every angle's path is drawn in
-turn, ``sweeps`` times: the moves leave the path posterior invariant and the resampling gives the
-modes their weights, which the moves alone mix slowly where the coupling locks the angles together.
-With independent angles one sweep is an exact draw, so the check against the product grid filter
-tests the grid, the likelihoods and the moves; with coupling, tests/test_gibbs_reference.py checks
-it against an exact joint grid filter of two angles, and `make scaling-filter` ("The reference")
-against a run of itself with twice the chains and sweeps.
+grid, every mode of it included.
+
+At every measurement the chains' paths, extended by one propagation, take the new reading in
+tempering stages (p(y | x)^beta, each step of beta keeping half the effective sample size), are
+resampled systematically at each stage and moved: between stages the last two states of every angle,
+at beta = 1 every angle's whole path, ``sweeps`` times, each sweep followed by Metropolis moves that
+apply the model's path symmetry (``path_mirror``: for a range sensor, theta -> -theta carried back
+along the path at the walk's velocity) to blocks of neighbouring angles. The Gibbs draws mix each
+angle given the others; where the coupling locks neighbours together, the mirror moves flip them
+together, and the tempering keeps the modes' weights from resting on a few chains.
+
+With independent angles one sweep draws the path posterior exactly, so the check against the product
+grid filter tests the grid, the likelihoods and the moves; with coupling, tests/test_gibbs_reference.py
+checks it against an exact joint grid filter of two angles, and `make scaling-filter` ("The reference")
+against a run of itself with twice the chains and sweeps (``gibbs_reference_long``).
 
 A model opts in with :class:`PathGibbsModel`'s hooks; the prior of every angle is uniform (as the exact
 grid filter's).
