@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
 .DEFAULT_GOAL := help
-.PHONY: help install train filter test test-fast bench accuracy map-benchmark filter-accuracy filter-seeds scaling-filter localization reproduce reproduce-quick config-reference clean
+.PHONY: help install train filter test test-fast bench accuracy map-benchmark filter-accuracy filter-seeds scaling-filter localization likelihood-free reproduce reproduce-quick config-reference clean
 
 help:  ## list the targets
 	@grep -E '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*## "}; {printf "  make %-16s %s\n", $$1, $$2}'
@@ -53,6 +53,10 @@ scaling-filter: $(STAMP)  ## docs/scaling-filter.md: T^d, d = 1..16 and a couple
 
 localization: $(STAMP)  ## docs/localization.md: SE(2) localization, N = 100 and 1000, under the evaluation protocol
 	$(BIN)/python scripts/filter_benchmark.py localization --docs docs/localization.md $(ARGS)
+
+likelihood-free: $(STAMP)  ## docs/likelihood-free*.md: SE(2) landmarks and the coupled T^8 from a reading simulator alone (OT, EnKF, ABC-SMC)
+	$(BIN)/python scripts/filter_benchmark.py landmarks --docs docs/likelihood-free.md $(ARGS)
+	$(BIN)/python scripts/filter_benchmark.py torus_lf --docs docs/likelihood-free-torus.md $(ARGS)
 
 reproduce: $(STAMP)  ## every figure of the paper's Sec. IV + RESULTS.md (outputs/reproduce/, docs/results.md)
 	$(BIN)/python scripts/reproduce.py --docs docs $(ARGS)

@@ -365,7 +365,7 @@ class FilterSettings:
     simulations: int = setting(10, "dynamic: independent simulations averaged for the MSE (the paper's 10)")
     filters: List[str] = setting(["ot", "enkf", "sir"], "dynamic: the filters to run, all on the same runs "
                                                         "(otm.filtering.FILTERS: ot, abc, gaussian, sir, sir_reg, "
-                                                        "sir_always, sir_product, enkf, iekf, exact, "
+                                                        "sir_always, sir_product, enkf, abc_smc, iekf, exact, "
                                                         "gibbs_reference, gibbs_reference_long, smc_reference)")
     reference_particles: int = setting(100_000, "dynamic, smc_reference (a reference where no exact filter exists): "
                                                 "its particles")
@@ -379,6 +379,12 @@ class FilterSettings:
                                         "below this fraction of filter.particles")
     sir_bandwidth: float = setting(1.0, "dynamic, sir_reg: the kernel jitter after resampling, in units of the "
                                         "Gaussian kernel's optimal bandwidth (4 / (N (d + 2)))^(1 / (d + 4))")
+    abc_smc_keep: float = setting(0.5, "dynamic, abc_smc: each stage's tolerance keeps this share of the particles "
+                                       "(the quantile of their readings' distances to the measurement)")
+    abc_smc_moves: int = setting(1, "dynamic, abc_smc: Metropolis-Hastings moves of every particle at each stage")
+    abc_smc_min_accept: float = setting(0.1, "dynamic, abc_smc: a run's stages stop once its moves accept less "
+                                             "than this share")
+    abc_smc_stages: int = setting(10, "dynamic, abc_smc: the most stages at one measurement")
     u_assumed: Dict[str, float] = setting({}, "dynamic: setup name -> the constant input the filters are told "
                                               "instead of the model's (one run of every filter per setup, same "
                                               "truths); empty: one setup with the model's own inputs")
@@ -428,6 +434,12 @@ class FilterSettings:
         check_number(k("ess_threshold"), self.ess_threshold, low=0.0, high=1.0,
                      allowed="must lie in [0, 1] (a fraction of the particles; 1: resample at every update)")
         check_number(k("sir_bandwidth"), self.sir_bandwidth, positive=True)
+        check_number(k("abc_smc_keep"), self.abc_smc_keep, high=1.0, positive=True, high_open=True,
+                     allowed="must lie in (0, 1) (the share of the particles a stage keeps)")
+        check_int(k("abc_smc_moves"), self.abc_smc_moves, 1)
+        check_number(k("abc_smc_min_accept"), self.abc_smc_min_accept, low=0.0, high=1.0,
+                     allowed="must lie in [0, 1] (a share of the moves)")
+        check_int(k("abc_smc_stages"), self.abc_smc_stages, 1)
         check_int(k("reference_particles"), self.reference_particles, 2)
         check_int(k("reference_chains"), self.reference_chains, 2)
         check_int(k("reference_sweeps"), self.reference_sweeps, 1)

@@ -22,8 +22,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from protocol import (EVALUATION_SEEDS, FILTER_LABELS, TUNING_SEEDS, cell, cost_cell, interval, pool, run_equal_compute,
-                      run_filter)
+from protocol import (EVALUATION_SEEDS, FILTER_LABELS, TUNING_SEEDS, cell, cost_cell, equal_label,
+                      interval, pool, run_equal_compute, run_filter)
 from seed_tables import run_jobs, write_docs_page
 
 from otm.filtering.filters import REFERENCES, reference_of
@@ -50,6 +50,11 @@ class Benchmark:
     #: (label, overrides, filters, seeds) of runs that check the reference, with no equal-compute rows
     checks: list[tuple[str, list[str], list[str], list[int]]] = field(default_factory=list)
     checks_intro: str = ""
+    #: the filter rerun at the OT filter's wall time and simulations: the standard SIR, or for a
+    #: likelihood-free model ABC-SMC
+    baseline: str = "sir"
+    #: per configuration label, the model (default ``model``)
+    models_for: dict[str, str] = field(default_factory=dict)
 
 
 S1 = Benchmark(
@@ -105,7 +110,36 @@ LOCALIZATION = Benchmark(
     errors=["heading", "position"],
     calibration=["nees"], seeds=EVALUATION_SEEDS[:1], steps=4000, reference=None, command="make localization")
 
-BENCHMARKS = {"s1": S1, "torus": TORUS, "localization": LOCALIZATION}
+LANDMARKS = Benchmark(
+    title="Likelihood-free SE(2) localization under the evaluation protocol",
+    intro=("UKF-M's robot (odometry at 100 Hz around a 5 m circle in 40 s, initial heading error N(0, 45 deg^2)) "
+           "read once a second by a ray-cast sensor that reports two landmarks in the robot's frame, saturated at "
+           "6 m along their bearing, with N(0, 0.2^2) noise and a 10% chance of a spurious return "
+           "(`model=se2_landmarks`). The model only simulates its readings: SIR has no likelihood to weigh by, so "
+           "the baselines are the filters that need only the simulator: the EnKF on simulated readings (in SE(2)'s "
+           "group chart, as the OT filter's Gaussian part) and ABC-SMC with an adaptive tolerance, the latter rerun "
+           "at the OT filter's wall time and at its model simulations (an ABC-SMC move re-propagates a particle "
+           "through the 100 odometry ticks since the last reading: each counts). 20 runs per seed, the OT filter's "
+           "recipe that of `se2_localization`, not tuned on this model. No exact filter exists: errors are against "
+           "the truth; NEES / 3 is 1 for a consistent filter."),
+    model="se2_landmarks", filters=["ot", "gaussian", "enkf", "abc_smc"],
+    configs=[("N = 1000", [])], errors=["heading", "position"], calibration=["nees"], seeds=EVALUATION_SEEDS[:1],
+    steps=4000, reference=None, baseline="abc_smc", command="make likelihood-free")
+
+TORUS_LF = Benchmark(
+    title="The coupled torus filtered from its simulator alone",
+    intro=("`model=torus_dynamic model.dim=8 model.coupling=0.3` (Kuramoto-coupled angles, a range reading each; "
+           "20 steps, 10 simulations per seed) run by the filters that need only a reading simulator: the OT filter "
+           "(the torus recipe), the EnKF on simulated readings, and ABC-SMC with an adaptive tolerance, the latter "
+           "rerun at the OT filter's wall time and at its model simulations. The likelihood is used only by the "
+           "reference (`gibbs_reference`, whose own check is in docs/scaling-filter.md: ED / floor 12 [4.6, 24] to a "
+           "run with twice its chains and sweeps, so only ED / floor differences well above that are resolved)."),
+    model="torus_dynamic", filters=["ot", "enkf", "abc_smc", "gibbs_reference"],
+    configs=[("d = 8, coupling 0.3", ["model.dim=8", "model.coupling=0.3"])], errors=["angle", "f"],
+    calibration=["hpd50", "hpd90"], seeds=EVALUATION_SEEDS[:1], steps=20, reference="gibbs_reference",
+    baseline="abc_smc", command="make likelihood-free")
+
+BENCHMARKS = {"s1": S1, "torus": TORUS, "localization": LOCALIZATION, "landmarks": LANDMARKS, "torus_lf": TORUS_LF}
 
 
 def run_seed(bench: Benchmark, label: str, overrides: list[str], seed: int, extra: list[str], root: Path,
@@ -115,7 +149,7 @@ def run_seed(bench: Benchmark, label: str, overrides: list[str], seed: int, extr
     filters = filters or bench.filters_for.get(label, bench.filters)
     reference = reference_of(filters)
     tag = re.sub(r"[^A-Za-z0-9._]+", "", label.replace(",", "_")) + f"_seed{seed}"   # a folder name
-    base = [f"model={bench.model}", f"seed={seed}", *overrides, *extra]
+    base = [f"model={bench.models_for.get(label, bench.model)}", f"seed={seed}", *overrides, *extra]
     t0 = time.perf_counter()
     main = run_filter([*base, f"filter.filters=[{','.join(filters)}]"], root / tag)
     out = {"label": label, "seed": seed, "main": main, "equal": {}}
@@ -124,7 +158,8 @@ def run_seed(bench: Benchmark, label: str, overrides: list[str], seed: int, extr
     for setup in main["setups"]:
         one_setup = [f"~filter.u_assumed.{other}" for other in main["setups"] if other != setup]
         out["equal"][setup] = run_equal_compute([*base, *one_setup], main, setup, bench.steps, root, f"{tag}_{setup}",
-                                                extra_filters=(reference,) if reference else ())
+                                                extra_filters=(reference,) if reference else (),
+                                                baseline=bench.baseline)
     print(f"  {label}, seed {seed}: {time.perf_counter() - t0:.0f} s", flush=True)
     return out
 
@@ -158,23 +193,23 @@ def table(bench: Benchmark, results: list[dict], label: str, setup: str, equal: 
     for name in filters:
         row(name, mains, name, FILTER_LABELS.get(name, name))
     for kind in ("time", "simulations") if equal else ():
+        key = f"{bench.baseline}_equal_{kind}"
         eq = [r["equal"][setup][kind] for r in results if r["label"] == label and setup in r.get("equal", {})]
         runs = [e["metrics"] for e in eq if "error" not in e["metrics"]]
         if not runs:
-            lines.append(f"| SIR at OT's {'wall time' if kind == 'time' else 'simulations'} | failed |")
+            lines.append(f"| {equal_label(key)} | failed |")
             continue
         ns = sorted(e["particles"] for e in eq)
         halved = any(e["halved"] for e in eq)
         note = f"N = {ns[len(ns) // 2]:,}" + (" (memory-capped)" if halved else "")
         if kind == "time" and not all(e["wall_ok"] for e in eq):
             note += ", short of OT's time on some seeds"
-        row(f"sir_equal_{kind}", runs, "sir",
-            f"SIR at OT's {'wall time' if kind == 'time' else 'simulations'}, {note}")
+        row(key, runs, bench.baseline, f"{equal_label(key)}, {note}")
     return lines, numbers
 
 
 def _name(key: str) -> str:
-    return FILTER_LABELS.get(key, key.replace("sir_equal_", "SIR at OT's ").replace("_", " "))
+    return FILTER_LABELS.get(key) or equal_label(key) or key.replace("_", " ")
 
 
 def _compare(a: str, x: tuple, b: str, y: tuple, metric: str) -> str:
@@ -205,7 +240,7 @@ def verdict(bench: Benchmark, numbers: dict) -> str:
         best = min(others, key=lambda k: others[k][0])
         parts.append(_compare("OT", ot, _name(best), others[best], label))
     ot = numbers["ot"][e]
-    for k in ("sir_equal_time", "abc", "gaussian"):
+    for k in (f"{bench.baseline}_equal_time", f"{bench.baseline}_equal_simulations", "abc", "gaussian"):
         if k in numbers and math.isfinite(numbers[k][e][0]):
             parts.append(_compare("OT", ot, _name(k), numbers[k][e], f"{e} RMSE"))
     return "; ".join(dict.fromkeys(parts)) + "." if parts else ""
@@ -254,8 +289,7 @@ def plot(bench: Benchmark, panels: list[tuple[str, dict]], seeds: list[int], pat
                 if math.isfinite(v):
                     ax.errorbar([v], [y], xerr=[[v - lo], [hi - v]], fmt="o", capsize=3,
                                 color="C3" if k == "ot" else "C0")
-            ax.set_yticks(list(ys), [FILTER_LABELS.get(k, k.replace("sir_equal_", "SIR at OT's ").replace("_", " "))
-                                     for k in names], fontsize=7)
+            ax.set_yticks(list(ys), [_name(k) for k in names], fontsize=7)
             ax.invert_yaxis()
             ax.set_xlabel(metric)
             if key == "ed_over_floor":

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -33,7 +34,17 @@ FILTER_LABELS = {"ot": "OT", "abc": "ABC (OT's localised prior, no map)", "gauss
                  "sir_product": "per-angle SIR", "enkf": "EnKF (in the chart)", "iekf": "invariant EKF",
                  "exact": "exact (grid)", "smc_reference": "reference (tempered SMC)",
                  "gibbs_reference": "reference (path Gibbs)",
-                 "gibbs_reference_long": "reference, twice the chains and sweeps"}
+                 "gibbs_reference_long": "reference, twice the chains and sweeps", "abc_smc": "ABC-SMC"}
+#: the short name of a baseline rerun at the OT filter's cost ("SIR at OT's wall time")
+BASELINE_NAMES = {"sir": "SIR", "abc_smc": "ABC-SMC"}
+
+
+def equal_label(key: str) -> str | None:
+    """'SIR at OT's wall time' for the row key 'sir_equal_time' (None for any other key)."""
+    m = re.fullmatch(r"(\w+?)_equal_(time|simulations)", key)
+    if not m:
+        return None
+    return f"{BASELINE_NAMES.get(m[1], m[1])} at OT's {'wall time' if m[2] == 'time' else 'simulations'}"
 
 
 def run_filter(args: list[str], run_dir: Path, log=print) -> dict:
@@ -58,13 +69,15 @@ def ot_costs(metrics: dict, setup: str, name: str = "ot") -> tuple[float, float]
 
 
 def equal_compute_particles(metrics: dict, setup: str, steps: int, probe: str = "sir") -> dict[str, int]:
-    """The SIR particle counts that match the OT filter's cost: ``time`` (its wall time, from the SIR of
-    the same run scaled linearly in N, with a margin), ``simulations`` (N x ticks = OT's model calls)."""
+    """The particle counts of the baseline ``probe`` that match the OT filter's cost: ``time`` (its wall
+    time, from the baseline of the same run scaled linearly in N, with a margin), ``simulations`` (OT's
+    model calls over the baseline's per particle in the same run: ticks for SIR)."""
     wall, sims = ot_costs(metrics, setup)
     c = metrics["setups"][setup]["compute"][probe]
     n = metrics["particles"]
     per_particle = max(c["wall_s_per_run"], 1e-9) / n
-    return {"time": int(math.ceil(1.1 * wall / per_particle)), "simulations": int(math.ceil(sims / steps))}
+    per_sims = (c["propagations"] + c["readings"]) / n
+    return {"time": int(math.ceil(1.1 * wall / per_particle)), "simulations": int(math.ceil(sims / per_sims))}
 
 
 def _finished(root: Path, prefix: str) -> int | None:
@@ -81,17 +94,17 @@ def _out_of_memory(res: dict) -> bool:
 
 
 def _probe_equal_time(base: list[str], n: int, ot_wall: float, steps: int, root: Path, tag: str, log,
-                      max_tries: int = 6) -> tuple[int, int]:
-    """The SIR's N for OT's wall time, from a short probe at ``n`` (a tenth of the ticks, no evaluation):
-    at millions of particles a tick costs more per particle than the linear estimate from N = 1000
-    says. A probe refused or killed for memory halves n. Returns (N, how many times it halved)."""
+                      max_tries: int = 6, baseline: str = "sir") -> tuple[int, int]:
+    """The baseline's N for OT's wall time, from a short probe at ``n`` (a tenth of the ticks, no
+    evaluation): at millions of particles a tick costs more per particle than the linear estimate from
+    N = 1000 says. A probe refused or killed for memory halves n. Returns (N, how many times it halved)."""
     ticks = max(2, steps // 10)
     for halved in range(max_tries):
-        res = run_filter([*base, f"filter.particles={n}", "filter.filters=[sir]", f"filter.steps={ticks}",
-                          "filter.ed_ticks=[]"], root / f"{tag}_sir_probe_{n}", log)
+        res = run_filter([*base, f"filter.particles={n}", f"filter.filters=[{baseline}]", f"filter.steps={ticks}",
+                          "filter.ed_ticks=[]"], root / f"{tag}_{baseline}_probe_{n}", log)
         if "error" not in res:
             setup = next(iter(res["setups"]))
-            wall = res["setups"][setup]["compute"]["sir"]["wall_s_per_run"] * steps / ticks
+            wall = res["setups"][setup]["compute"][baseline]["wall_s_per_run"] * steps / ticks
             return max(1, int(math.ceil(1.15 * n * ot_wall / max(wall, 1e-9)))), halved
         if not _out_of_memory(res):
             return n, halved
@@ -100,26 +113,29 @@ def _probe_equal_time(base: list[str], n: int, ot_wall: float, steps: int, root:
 
 
 def run_equal_compute(base: list[str], metrics: dict, setup: str, steps: int, root: Path, tag: str,
-                      extra_filters: tuple[str, ...] = (), log=print, max_tries: int = 6) -> dict[str, dict]:
-    """The standard SIR at equal wall time and at equal simulations (each its own run of ``base`` with
-    only that SIR, and ``extra_filters`` such as the reference): kind -> {"particles", "metrics",
+                      extra_filters: tuple[str, ...] = (), log=print, max_tries: int = 6,
+                      baseline: str = "sir") -> dict[str, dict]:
+    """The ``baseline`` (the standard SIR, or ABC-SMC for a likelihood-free model) at equal wall time and
+    at equal simulations (each its own run of ``base`` with only that filter, and ``extra_filters`` such
+    as the reference): kind -> {"particles", "metrics",
     "halved" (how many times memory halved it or its probe), "wall_ok" (its wall time >= OT's)}. The
     equal-time N grows from the linear estimate until the SIR's wall time reaches the OT filter's. The
     halvings are kept beside a finished run (protocol.json), so a rerun that reuses it reports them."""
-    want = equal_compute_particles(metrics, setup, steps)
+    want = equal_compute_particles(metrics, setup, steps, baseline)
     ot_wall, _ = ot_costs(metrics, setup)
-    done = _finished(root, f"{tag}_sir_time_")
+    done = _finished(root, f"{tag}_{baseline}_time_")
     probe_halved = 0
     if done:
         want["time"] = done
     else:
-        want["time"], probe_halved = _probe_equal_time(base, want["time"], ot_wall, steps, root, tag, log)
-    filters = f"filter.filters=[{','.join(('sir', *extra_filters))}]"
+        want["time"], probe_halved = _probe_equal_time(base, want["time"], ot_wall, steps, root, tag, log,
+                                                       baseline=baseline)
+    filters = f"filter.filters=[{','.join((baseline, *extra_filters))}]"
     out = {}
     for kind, n in want.items():
         halved, res, wall = probe_halved if kind == "time" else 0, None, float("nan")
         for _ in range(max_tries):
-            run_dir = root / f"{tag}_sir_{kind}_{n}"
+            run_dir = root / f"{tag}_{baseline}_{kind}_{n}"
             kept = run_dir / "protocol.json"
             if kept.is_file():
                 halved = max(halved, json.loads(kept.read_text())["halved"])
@@ -130,14 +146,14 @@ def run_equal_compute(base: list[str], metrics: dict, setup: str, steps: int, ro
                 n //= 2
                 halved += 1
                 continue
-            wall = res["setups"][setup]["compute"]["sir"]["wall_s_per_run"]
+            wall = res["setups"][setup]["compute"][baseline]["wall_s_per_run"]
             # within 5% of OT's time is its time (the timings' own scatter); a rerun keeps what it measured
             if kind != "time" or wall >= 0.95 * ot_wall or halved or done:
                 (run_dir / "protocol.json").write_text(json.dumps({"halved": halved}))
                 break
             n = int(math.ceil(n * 1.3 * ot_wall / max(wall, 1e-9)))   # short of OT's time: more particles
         out[kind] = {"particles": n, "metrics": res, "halved": halved, "wall_ok": bool(wall >= 0.95 * ot_wall)}
-        log(f"  {tag}: SIR at equal {kind}: N = {n}{f' (halved {halved}x for memory)' if halved else ''}, "
+        log(f"  {tag}: {BASELINE_NAMES.get(baseline, baseline)} at equal {kind}: N = {n}{f' (halved {halved}x for memory)' if halved else ''}, "
             f"{wall:.2f} s a run against OT's {ot_wall:.2f} s")
     return out
 

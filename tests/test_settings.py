@@ -83,13 +83,15 @@ def test_a_bad_train_value_names_key_value_and_what_is_allowed(change, line):
      "filter.u_assumed.a: Value 'x' of type 'str' could not be converted to Float"),
     ({"model": {"mode": "dynamic"}, "filter": {"filters": ["ot", "ukf"]}},
      "filter.filters='ukf': unknown filter; allowed: ot, abc, gaussian, sir, sir_reg, sir_always, sir_product, "
-     "smc_reference, gibbs_reference, gibbs_reference_long, enkf, iekf, exact"),
+     "smc_reference, gibbs_reference, gibbs_reference_long, enkf, abc_smc, iekf, exact"),
     ({"model": {"mode": "dynamic"}, "filter": {"filters": ["ot", "ot"]}},
      "filter.filters=['ot', 'ot']: a list of distinct filter names"),
     ({"model": {"exact": {"n_grid": 100, "nx": 3}}}, "model.exact.nx=3: unknown key, allowed: n_grid"),
     ({"model": {"exact": {}}}, "model.exact.n_grid=None: missing"),
     ({"model": {"kind": "torus_range", "mode": "static"}}, "model.mode='static': allowed for model.kind=torus_range: dynamic"),
     ({"filter": {"particles": 1}}, "filter.particles=1: must be >= 2"),
+    ({"model": {"mode": "dynamic"}, "filter": {"abc_smc_keep": 1.0}},
+     "filter.abc_smc_keep=1.0: must lie in (0, 1) (the share of the particles a stage keeps)"),
 ])
 def test_a_bad_filter_value_names_key_value_and_what_is_allowed(change, line):
     """Each bad value fails while the run is built (FilterSetup), before any work, with one line."""

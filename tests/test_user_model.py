@@ -128,7 +128,8 @@ def test_every_filter_runs_on_a_model_written_here_and_tracks_the_exact_posterio
 
 def test_a_filter_refuses_a_model_it_cannot_run_naming_what_is_missing():
     class NoGaussianNoise(RandomWalk):
-        """Laplace measurement noise: a likelihood, but no Gaussian noise_std for the EnKF."""
+        """Laplace measurement noise: a likelihood, but no Gaussian noise_std (the EnKF uses simulated
+        readings) and no invariant EKF."""
 
         noise_std = None
 
@@ -143,12 +144,11 @@ def test_a_filter_refuses_a_model_it_cannot_run_naming_what_is_missing():
 
     model = NoGaussianNoise()
     sim = model.simulate(2, 2, torch.Generator().manual_seed(0))
-    with pytest.raises(ValueError, match="filter enkf: the EnKF needs additive Gaussian observation noise"):
-        run_filters(model, sim, make_filters(["sir", "enkf"], particles=50))
     with pytest.raises(ValueError, match=r"filter iekf: .*iekf_prior"):
-        run_filters(model, sim, make_filters(["iekf"]))
-    out = run_filters(model, sim, make_filters(["sir"], particles=50))   # SIR needs only the likelihood
-    assert torch.isfinite(out.sq_errors["sir"]["sq_dist"]).all()
+        run_filters(model, sim, make_filters(["sir", "iekf"]))
+    # SIR needs only the likelihood, the EnKF only the simulated readings
+    out = run_filters(model, sim, make_filters(["sir", "enkf"], particles=50))
+    assert all(torch.isfinite(out.sq_errors[k]["sq_dist"]).all() for k in ("sir", "enkf"))
 
 
 def _readme_model_block() -> str:

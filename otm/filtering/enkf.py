@@ -5,6 +5,8 @@ in the manifold's chart at a base point (the ensemble's ``manifold.mean``): the
 particles get their coordinates with ``manifold.chart_log``, are updated, and go back with
 ``manifold.chart_exp``. On S1 and T^d this is the EnKF on angles unwrapped around the circular
 mean; on SE(2) the chart is the group's (the invariant EKF's, and the OT filter's Gaussian part).
+A likelihood-free model (no ``noise_std``) gets :func:`enkf_update_simulated`: each member's reading is
+drawn by the model's simulator, and the gain is read off the ensemble's simulated readings.
 """
 
 from __future__ import annotations
@@ -37,6 +39,25 @@ def enkf_update(x_tangent: torch.Tensor, hx: torch.Tensor, y: torch.Tensor, nois
     return (xt + (y + w - hxd) @ gain.transpose(-1, -2)).to(x_tangent.dtype)
 
 
+def enkf_update_simulated(x_tangent: torch.Tensor, y_sim: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """x_i + K (y - y_sim_i) with K = C_xy C_yy^-1 from the members' simulated readings y_sim (*lead, n, m),
+    their noise included: the perturbed-observation EnKF for a model that only simulates its readings (with
+    additive Gaussian noise it is :func:`enkf_update` in law)."""
+    n, m = y_sim.shape[-2:]
+    xt, ys = x_tangent.double(), y_sim.double()
+    y = torch.as_tensor(y, dtype=torch.float64, device=ys.device)
+    y = y.reshape(*y.shape[:-1], 1, m) if y.dim() else y.reshape(1, 1)
+    dx = xt - xt.mean(-2, keepdim=True)
+    dy = ys - ys.mean(-2, keepdim=True)
+    c_xy = dx.transpose(-1, -2) @ dy / (n - 1)
+    c_yy = dy.transpose(-1, -2) @ dy / (n - 1)
+    # a reading that no member's noise moves (a saturated coordinate) would make C_yy singular
+    ridge = 1e-9 * c_yy.diagonal(dim1=-2, dim2=-1).mean(-1).clamp_min(1e-12)[..., None, None]
+    gain = torch.linalg.solve(c_yy + ridge * torch.eye(m, dtype=torch.float64, device=ys.device),
+                              c_xy.transpose(-1, -2)).transpose(-1, -2)
+    return (xt + (y - ys) @ gain.transpose(-1, -2)).to(x_tangent.dtype)
+
+
 def enkf_update_manifold(model, x: torch.Tensor, y: torch.Tensor,
                          generator: torch.Generator | None = None,
                          base: torch.Tensor | None = None) -> torch.Tensor:
@@ -50,7 +71,10 @@ def enkf_update_manifold(model, x: torch.Tensor, y: torch.Tensor,
         base = m.mean(x)
     axis = x.dim() - len(m.point_shape) - 1
     b = base.unsqueeze(axis).expand_as(x) if base.dim() < x.dim() else base.expand_as(x)
-    v = enkf_update(m.chart_log(b, x), model.h(x), y, model.noise_std, generator)
+    if model.noise_std is None:
+        v = enkf_update_simulated(m.chart_log(b, x), model.observe(x, generator), y)
+    else:
+        v = enkf_update(m.chart_log(b, x), model.h(x), y, model.noise_std, generator)
     return m.wrap(m.chart_exp(b, v))
 
 
@@ -58,11 +82,6 @@ class EnKFFilter(ParticleFilter):
     """The stochastic EnKF on the manifold: the update in the manifold's chart at each run's ensemble mean."""
 
     name = "enkf"
-
-    def supports(self, model):
-        if model.noise_std is None:
-            return "the EnKF needs additive Gaussian observation noise (model.noise_std and h)"
-        return None
 
     def memory_needs(self, model, runs):
         # the tangent coordinates, readings and perturbations of every member, float64

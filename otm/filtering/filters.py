@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 from otm.checks import ConfigError
+from otm.filtering.abc_smc import ABCSMCFilter
 from otm.filtering.enkf import EnKFFilter
 from otm.filtering.gibbs_reference import PathGibbsFilter
 from otm.filtering.grid import ProductGridFilter
@@ -71,6 +72,8 @@ FILTERS.register("gibbs_reference", lambda *, filter, **_: PathGibbsFilter(
 FILTERS.register("gibbs_reference_long", lambda *, filter, **_: PathGibbsFilter(
     2 * filter.reference_chains, 2 * filter.reference_sweeps, filter.reference_cells))
 FILTERS.register("enkf", lambda *, particles, **_: EnKFFilter(particles))
+FILTERS.register("abc_smc", lambda *, particles, filter, **_: ABCSMCFilter(
+    particles, filter.abc_smc_keep, filter.abc_smc_moves, filter.abc_smc_min_accept, filter.abc_smc_stages))
 FILTERS.register("iekf", lambda **_: InvariantEKF())
 # exact for models of independent angles (their grid hooks): cells per angle from model.exact.n_grid; its
 # snapshots (what figures draw) as many points as the particle filters have, up to a few thousand

@@ -19,7 +19,7 @@ import torch
 from otm.checks import ConfigError, is_number, require
 from otm.filtering.filters import build_filters
 from otm.filtering.sequential import SNAPSHOT_POINTS
-from otm.filtering.state_space import StateSpaceModel, build_model, model_settings
+from otm.filtering.state_space import StateSpaceModel, build_model, has_likelihood, model_settings
 from otm.networks import build_networks
 from otm.resources import check_memory
 from otm.settings import FilterConfig, resolve_device
@@ -155,10 +155,11 @@ def check_model(model: StateSpaceModel, kind: str, dynamic: bool) -> None:
         _probe(kind, what, _call(kind, what, model.h, x), (n, m))
     what = f"{name}.observe({pts}) (obs_dim={m})"
     y = _probe(kind, what, _call(kind, what, model.observe, x, g), (n, m))
-    what = f"{name}.log_likelihood(y of shape (1, {m}), x of shape {(1, n, *shape)})"
-    ll = _probe(kind, what, _call(kind, what, model.log_likelihood, y[:1], x[None]), (1, n), finite=False)
-    if bool(torch.isnan(ll).any()):
-        raise ConfigError(f"model.kind={kind}: {what} returned nan")
+    if has_likelihood(model):
+        what = f"{name}.log_likelihood(y of shape (1, {m}), x of shape {(1, n, *shape)})"
+        ll = _probe(kind, what, _call(kind, what, model.log_likelihood, y[:1], x[None]), (1, n), finite=False)
+        if bool(torch.isnan(ll).any()):
+            raise ConfigError(f"model.kind={kind}: {what} returned nan")
     if not dynamic:
         return
     xs = torch.stack([x, x])

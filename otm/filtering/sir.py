@@ -12,6 +12,7 @@ import math
 import torch
 
 from otm.filtering.sequential import ParticleFilter
+from otm.filtering.state_space import likelihood_refusal
 
 log = logging.getLogger(__name__)
 
@@ -98,6 +99,9 @@ class SIRFilter(ParticleFilter):
         self.ess: list[float] = []
         self.resampled: list[float] = []
         self.logw: torch.Tensor | None = None
+
+    def supports(self, model):
+        return likelihood_refusal(model, "SIR")
 
     def start(self, model, sim, generator, prior_generator=None):
         super().start(model, sim, generator, prior_generator)

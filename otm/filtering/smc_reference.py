@@ -20,6 +20,7 @@ import torch
 
 from otm.filtering.sequential import ParticleFilter
 from otm.filtering.sir import resample_indices, take
+from otm.filtering.state_space import likelihood_refusal
 
 #: the most tempering stages one update may take
 MAX_STAGES = 64
@@ -62,6 +63,8 @@ class TemperedSMCFilter(ParticleFilter):
         self.scale: float = 0.5
 
     def supports(self, model):
+        if likelihood_refusal(model, "the tempered SMC reference"):
+            return likelihood_refusal(model, "the tempered SMC reference")
         if not callable(getattr(model, "transition_log_density", None)):
             return "the tempered SMC reference needs the model's transition density (transition_log_density)"
         return None

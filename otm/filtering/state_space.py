@@ -3,7 +3,10 @@
 A model is a manifold, a prior, a process model ``propagate(x, u, generator)`` driven by
 inputs (odometry, a gyro, a known velocity; optional), and an observation model
 ``observe`` / ``log_likelihood``. Models with additive Gaussian observation noise also
-give ``h`` and ``noise_std`` (the EnKF needs them). A model may add an exact reference
+give ``h`` and ``noise_std``. A *likelihood-free* model gives only the reading simulator ``observe``
+(``noise_std = None`` and no ``log_likelihood``): the filters that weigh by p(y | x) refuse it
+(:func:`likelihood_refusal`), and the OT filter, the EnKF (on simulated readings), ``abc`` and
+``abc_smc`` run. A model may add an exact reference
 posterior (static examples), the states consistent with an observation (for mode masses),
 its own error metrics, and a figure.
 
@@ -89,6 +92,20 @@ class Simulation:
                        prior_mean=pick(self.prior_mean), prior_cov=pick(self.prior_cov))
 
 
+def has_likelihood(model) -> bool:
+    """Whether ``model`` gives log p(y | x): its own ``log_likelihood``, or additive Gaussian noise (``noise_std``)."""
+    return type(model).log_likelihood is not StateSpaceModel.log_likelihood or model.noise_std is not None
+
+
+def likelihood_refusal(model, what: str) -> str | None:
+    """Why ``what`` (a filter weighing by p(y | x)) cannot run on a likelihood-free ``model``, else None."""
+    if has_likelihood(model):
+        return None
+    return (f"{what} weighs particles by p(y | x), and {type(model).__name__} is likelihood-free (it simulates "
+            f"readings, observe, but gives no log_likelihood); run the filters that need only the simulator: "
+            f"ot, enkf, abc, abc_smc")
+
+
 class StateSpaceModel:
     """A prior, a process model and an observation model on ``manifold``."""
 
@@ -129,6 +146,9 @@ class StateSpaceModel:
 
         The normalised Gaussian of the additive-noise models; others override it.
         """
+        if self.noise_std is None:
+            raise NotImplementedError(f"{type(self).__name__} is likelihood-free: it gives readings (observe) "
+                                      f"but no log_likelihood")
         hx = self.h(x)
         y = torch.as_tensor(y, dtype=hx.dtype, device=hx.device)
         y = y.reshape(*y.shape[:-1], 1, self.obs_dim) if y.dim() >= 1 else y.reshape(1, 1)
