@@ -131,3 +131,43 @@ def test_otm_filter_runs_the_likelihood_free_filters_and_refuses_sir(tmp_path):
     # two detections; every stage's moves re-propagate the 100 ticks since the last one
     assert cost["readings"] >= 2 * 64 * 2 and cost["propagations"] >= 200 * 64 + 2 * 64 * 100
     assert len(setup["diagnostics"]["abc_smc"]["stages"]) == 2
+
+
+def test_the_marker_cannot_tell_a_half_turn_and_its_errors_see_both_modes():
+    from otm.filtering.models import SO3Marker
+    from otm.filtering.models.so3_marker import HALF_TURN
+    from otm.manifolds.so3 import random_rotations
+
+    m = SO3Marker(detection_std=0.05, miss_prob=0.25)
+    r = random_rotations(1, torch.Generator().manual_seed(0)).double()
+    g = torch.Generator().manual_seed(1)
+    y, y_mirror = m.observe(r.expand(40000, 3, 3), g), m.observe((HALF_TURN @ r).expand(40000, 3, 3), g)
+    # the same law: both readable ways round half the time each, the same share missed
+    for a in (y, y_mirror):
+        seen = a.abs().sum(-1) > 0
+        assert abs(float(seen.double().mean()) - 0.75) < 0.01
+        plus = (a[seen] @ m.h(r)[0]) > 0
+        assert abs(float(plus.double().mean()) - 0.5) < 0.01
+    assert torch.allclose(y[y.abs().sum(-1) > 0].abs().mean(0), y_mirror[y_mirror.abs().sum(-1) > 0].abs().mean(0),
+                          atol=0.01)
+
+    class Cloud:
+        def __init__(self, x):
+            self.x = x
+
+        def expectation(self, fn):
+            return fn(self.x).double().mean(-1)
+
+    near = r[:, None] @ expm_small(200)
+    both = torch.cat([near[:, :100], HALF_TURN @ near[:, 100:]], 1)
+    e_one, e_both = m.errors(r, Cloud(near)), m.errors(r, Cloud(both))
+    assert float(e_one["orbit"]) == pytest.approx(float(e_both["orbit"]), rel=1e-9) and float(e_one["orbit"]) < 0.01
+    assert float(e_one["balance"]) == pytest.approx(0.25) and float(e_both["balance"]) == pytest.approx(0.0)
+    assert make_filters(["sir"])["sir"].supports(m)
+
+
+def expm_small(n: int) -> torch.Tensor:
+    """n rotations within ~0.05 rad of the identity."""
+    from otm.manifolds.so3 import expm_so3
+
+    return expm_so3(0.05 * torch.randn(n, 3, generator=torch.Generator().manual_seed(3), dtype=torch.float64))
