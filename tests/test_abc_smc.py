@@ -171,3 +171,11 @@ def expm_small(n: int) -> torch.Tensor:
     from otm.manifolds.so3 import expm_so3
 
     return expm_so3(0.05 * torch.randn(n, 3, generator=torch.Generator().manual_seed(3), dtype=torch.float64))
+
+
+def test_the_row_quantile_is_torch_s_without_its_size_limit():
+    from otm.filtering.abc_smc import row_quantile
+
+    x = torch.rand(3, 1001, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    for q in (0.05, 0.5, 0.93):
+        assert torch.allclose(row_quantile(x, q), torch.quantile(x, q, dim=1), rtol=0, atol=1e-15)

@@ -31,6 +31,16 @@ from otm.filtering.sequential import ParticleFilter
 from otm.filtering.sir import resample_indices, take
 
 
+def row_quantile(x: torch.Tensor, q: float) -> torch.Tensor:
+    """The q-quantile of every row of x (K, n), by torch.quantile's linear rule, without its limit on the
+    input's size (2^24 entries: ABC-SMC at millions of particles)."""
+    s = x.sort(dim=1).values
+    h = q * (x.shape[1] - 1)
+    lo = int(math.floor(h))
+    hi = min(lo + 1, x.shape[1] - 1)
+    return s[:, lo] + (h - lo) * (s[:, hi] - s[:, lo])
+
+
 class ABCSMCFilter(ParticleFilter):
     """ABC-SMC of ``particles`` particles per run: stages of a tolerance that keeps ``keep`` of the
     particles, ``moves`` Metropolis-Hastings moves each, until the acceptance falls below ``min_accept``
@@ -100,7 +110,7 @@ class ABCSMCFilter(ParticleFilter):
         while stages < self.max_stages and bool(active.any()):
             stopping.check()
             # every particle lies within the current tolerance here: the next keeps the nearest `keep` of them
-            eps_new = torch.where(active, torch.quantile(dist, self.keep, dim=1), eps)
+            eps_new = torch.where(active, row_quantile(dist, self.keep), eps)
             alive = dist <= eps_new[:, None]
             idx = resample_indices(torch.where(alive, 0.0, -math.inf), self.generator)
             idx = torch.where(active[:, None], idx, rows)
