@@ -54,9 +54,10 @@ scaling-filter: $(STAMP)  ## docs/scaling-filter.md: T^d, d = 1..16 and a couple
 localization: $(STAMP)  ## docs/localization.md: SE(2) localization, N = 100 and 1000, under the evaluation protocol
 	$(BIN)/python scripts/filter_benchmark.py localization --docs docs/localization.md $(ARGS)
 
-likelihood-free: $(STAMP)  ## docs/likelihood-free*.md: SE(2) landmarks and the coupled T^8 from a reading simulator alone (OT, EnKF, ABC-SMC)
+likelihood-free: $(STAMP)  ## docs/likelihood-free*.md: SE(2) landmarks, the coupled T^8 and SO(3) with a symmetric marker, from a reading simulator alone
 	$(BIN)/python scripts/filter_benchmark.py landmarks --docs docs/likelihood-free.md $(ARGS)
 	$(BIN)/python scripts/filter_benchmark.py torus_lf --docs docs/likelihood-free-torus.md $(ARGS)
+	$(BIN)/python scripts/filter_benchmark.py marker --docs docs/likelihood-free-so3.md $(ARGS)
 
 reproduce: $(STAMP)  ## every figure of the paper's Sec. IV + RESULTS.md (outputs/reproduce/, docs/results.md)
 	$(BIN)/python scripts/reproduce.py --docs docs $(ARGS)

@@ -139,7 +139,23 @@ TORUS_LF = Benchmark(
     calibration=["hpd50", "hpd90"], seeds=EVALUATION_SEEDS[:1], steps=20, reference="gibbs_reference",
     baseline="abc_smc", command="make likelihood-free")
 
-BENCHMARKS = {"s1": S1, "torus": TORUS, "localization": LOCALIZATION, "landmarks": LANDMARKS, "torus_lf": TORUS_LF}
+MARKER = Benchmark(
+    title="SO(3) attitude from a symmetric marker, likelihood-free",
+    intro=("`model=so3_marker`: a gyro at 10 Hz (noise 0.05 rad/s) and, every 5 ticks, a camera that reports a "
+           "planar marker's axes in the body frame up to a random sign (the marker looks the same after a half "
+           "turn about its normal), with N(0, 0.1^2) noise and a 10% chance of missing it; Haar prior; 50 ticks, "
+           "10 simulations per seed. The posterior keeps two modes of equal mass, so the errors are read off "
+           "each filter's particles: `orbit`, the RMS angle (deg) to the nearer of the truth's two images, and "
+           "`balance`, the RMS gap between the mass on the truth's own mode and one half (0 for the true "
+           "posterior, 0.5 for a filter that keeps one mode). Only the simulator is given: the baselines are the "
+           "EnKF on simulated readings and ABC-SMC, the latter rerun at the OT filter's wall time and simulations. "
+           "No reference posterior: no ED column."),
+    model="so3_marker", filters=["ot", "enkf", "abc_smc"], configs=[("N = 1000", [])], errors=["orbit", "balance"],
+    calibration=[], seeds=EVALUATION_SEEDS[:1], steps=50, reference=None, baseline="abc_smc",
+    command="make likelihood-free")
+
+BENCHMARKS = {"s1": S1, "torus": TORUS, "localization": LOCALIZATION, "landmarks": LANDMARKS, "torus_lf": TORUS_LF,
+              "marker": MARKER}
 
 
 def run_seed(bench: Benchmark, label: str, overrides: list[str], seed: int, extra: list[str], root: Path,
