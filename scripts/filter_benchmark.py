@@ -55,6 +55,8 @@ class Benchmark:
     baseline: str = "sir"
     #: per configuration label, the model (default ``model``)
     models_for: dict[str, str] = field(default_factory=dict)
+    #: how many of ``errors`` the verdicts compare (the rest are labelled extras)
+    headline: int = 1
 
 
 S1 = Benchmark(
@@ -108,7 +110,8 @@ LOCALIZATION = Benchmark(
     model="se2_localization", filters=["ot", "gaussian", "sir", "sir_reg", "enkf", "iekf"],
     configs=[("N = 100", ["filter.particles=100", "filter.simulations=30"]), ("N = 1000", ["filter.simulations=30"])],
     errors=["heading", "position"],
-    calibration=["nees"], seeds=EVALUATION_SEEDS[:1], steps=4000, reference=None, command="make localization")
+    calibration=["nees"], seeds=EVALUATION_SEEDS[:1], steps=4000, reference=None, headline=2,
+    command="make localization")
 
 LANDMARKS = Benchmark(
     title="Likelihood-free SE(2) localization under the evaluation protocol",
@@ -124,7 +127,7 @@ LANDMARKS = Benchmark(
            "the truth; NEES / 3 is 1 for a consistent filter."),
     model="se2_landmarks", filters=["ot", "gaussian", "enkf", "abc_smc"],
     configs=[("N = 1000", [])], errors=["heading", "position"], calibration=["nees"], seeds=EVALUATION_SEEDS[:1],
-    steps=4000, reference=None, baseline="abc_smc", command="make likelihood-free")
+    steps=4000, reference=None, baseline="abc_smc", headline=2, command="make likelihood-free")
 
 TORUS_LF = Benchmark(
     title="The coupled torus filtered from its simulator alone",
@@ -151,7 +154,7 @@ MARKER = Benchmark(
            "EnKF on simulated readings and ABC-SMC, the latter rerun at the OT filter's wall time and simulations. "
            "No reference posterior: no ED column."),
     model="so3_marker", filters=["ot", "enkf", "abc_smc"], configs=[("N = 1000", [])], errors=["orbit", "balance"],
-    calibration=[], seeds=EVALUATION_SEEDS[:1], steps=50, reference=None, baseline="abc_smc",
+    calibration=[], seeds=EVALUATION_SEEDS[:1], steps=50, reference=None, baseline="abc_smc", headline=2,
     command="make likelihood-free")
 
 BENCHMARKS = {"s1": S1, "torus": TORUS, "localization": LOCALIZATION, "landmarks": LANDMARKS, "torus_lf": TORUS_LF,
@@ -240,12 +243,13 @@ def _compare(a: str, x: tuple, b: str, y: tuple, metric: str) -> str:
 
 
 def verdict(bench: Benchmark, numbers: dict) -> str:
-    """Who wins, from the rows: OT against the best other filter on the headline error (and on ED / floor
-    where there is a reference), against SIR at its wall time, and against its own ablation."""
-    e = bench.errors[0]
+    """Who wins, from the rows: OT against the best other filter on each headline error (and on ED / floor
+    where there is a reference), against the baseline at its wall time and simulations, and against its
+    own ablations."""
     if "ot" not in numbers:
         return ""
-    metrics = [(e, f"{e} RMSE")] + ([("ed_over_floor", "ED / floor")] if bench.reference else [])
+    heads = bench.errors[:bench.headline]
+    metrics = [(e, f"{e} RMSE") for e in heads] + ([("ed_over_floor", "ED / floor")] if bench.reference else [])
     parts = []
     for key, label in metrics:
         ot = numbers["ot"][key]
@@ -255,10 +259,11 @@ def verdict(bench: Benchmark, numbers: dict) -> str:
             continue
         best = min(others, key=lambda k: others[k][0])
         parts.append(_compare("OT", ot, _name(best), others[best], label))
-    ot = numbers["ot"][e]
-    for k in (f"{bench.baseline}_equal_time", f"{bench.baseline}_equal_simulations", "abc", "gaussian"):
-        if k in numbers and math.isfinite(numbers[k][e][0]):
-            parts.append(_compare("OT", ot, _name(k), numbers[k][e], f"{e} RMSE"))
+    for e in heads:
+        ot = numbers["ot"][e]
+        for k in (f"{bench.baseline}_equal_time", f"{bench.baseline}_equal_simulations", "abc", "gaussian"):
+            if k in numbers and math.isfinite(numbers[k][e][0]):
+                parts.append(_compare("OT", ot, _name(k), numbers[k][e], f"{e} RMSE"))
     return "; ".join(dict.fromkeys(parts)) + "." if parts else ""
 
 
