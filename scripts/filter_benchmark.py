@@ -122,9 +122,11 @@ LANDMARKS = Benchmark(
            "the baselines are the filters that need only the simulator: the EnKF on simulated readings (in SE(2)'s "
            "group chart, as the OT filter's Gaussian part) and ABC-SMC with an adaptive tolerance, the latter rerun "
            "at the OT filter's wall time and at its model simulations (an ABC-SMC move re-propagates a particle "
-           "through the 100 odometry ticks since the last reading: each counts). 20 runs per seed, the OT filter's "
-           "recipe that of `se2_localization`, not tuned on this model. No exact filter exists: errors are against "
-           "the truth; NEES / 3 is 1 for a consistent filter."),
+           "through the 100 odometry ticks since the last reading: each counts). 20 runs per seed. The OT filter's "
+           "recipe is `se2_localization`'s; on tuning seed 0 (4 runs) it was checked against two variants: without "
+           "its Gaussian part (9.5 deg, 1.04 m against 8.6 deg, 0.37 m) and with a localised prior "
+           "(`filter.localise=0.2`: about 85 s an update, not finished). No exact filter exists: errors are "
+           "against the truth; NEES / 3 is 1 for a consistent filter."),
     model="se2_landmarks", filters=["ot", "gaussian", "enkf", "abc_smc"],
     configs=[("N = 1000", [])], errors=["heading", "position"], calibration=["nees"], seeds=EVALUATION_SEEDS[:1],
     steps=4000, reference=None, baseline="abc_smc", headline=2, command="make likelihood-free")

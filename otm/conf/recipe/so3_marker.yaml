@@ -9,7 +9,7 @@ filter:
   u_assumed: {}            # the filters receive the noisy gyro
   fresh_draws: true        # each update's map trains on fresh draws of its prior, one reading each
   warm_start: false        # fresh networks each update: a warm start keeps mass on a mode the posterior left
-  iterations_first: 300
+  iterations_first: 1000   # tuning seed 0, 4 runs: orbit 41 deg against 84 at 300 (docs/likelihood-free-so3.md)
 optimizer:
   batch_size: 64
   ema_decay: 0.0
