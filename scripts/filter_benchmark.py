@@ -152,7 +152,9 @@ MARKER = Benchmark(
            "10 simulations per seed. The posterior keeps two modes of equal mass, so the errors are read off "
            "each filter's particles: `orbit`, the RMS angle (deg) to the nearer of the truth's two images, and "
            "`balance`, the RMS gap between the mass on the truth's own mode and one half (0 for the true "
-           "posterior, 0.5 for a filter that keeps one mode). Only the simulator is given: the baselines are the "
+           "posterior, 0.5 for a filter that keeps one mode; the Haar prior itself scores 108 deg and 0, so "
+           "neither is a bar alone). The OT filter's recipe (`conf/recipe/so3_marker.yaml`) was set on tuning seed "
+           "0: 1000 training iterations a step (orbit 41 deg) against 300 (84 deg). Only the simulator is given: the baselines are the "
            "EnKF on simulated readings and ABC-SMC, the latter rerun at the OT filter's wall time and simulations. "
            "No reference posterior: no ED column."),
     model="so3_marker", filters=["ot", "enkf", "abc_smc"], configs=[("N = 1000", [])], errors=["orbit", "balance"],

@@ -36,6 +36,7 @@ hydra:
         otm filter model=s1_dynamic                 # sequential filter: OT vs EnKF vs SIR
         otm filter model=s1_dynamic filter.simulations=2 filter.steps=10
         otm filter model=se2_localization filter.particles=100   # UKF-M's SE(2) benchmark, IEKF included
+        otm filter model=se2_landmarks filter.simulations=2      # a reading simulator only: OT, EnKF, ABC-SMC
         otm filter --cfg job                        # print the composed config
         otm filter resume=outputs/2026-12-14/10-00-00
       Outputs go to outputs/YYYY-MM-DD/HH-MM-SS/ (hydra.run.dir=... to change).
