@@ -301,7 +301,8 @@ def plot(bench: Benchmark, panels: list[tuple[str, dict]], seeds: list[int], pat
     from otm.plots.style import figure, save
 
     metrics = [bench.errors[0] + " RMSE"] + (["ED / floor"] if bench.reference else [])
-    fig = figure(bench.title, f"{bench.errors[0]} error and energy distance, 95% intervals, seeds "
+    fig = figure(bench.title, f"{bench.errors[0]} error{' and energy distance' if bench.reference else ''}, "
+                 f"95% intervals, seeds "
                  f"{', '.join(map(str, seeds))}", (4.6 * len(metrics), 0.4 + 2.6 * len(panels)))
     axes = fig.subplots(len(panels), len(metrics), squeeze=False)
     for (title, numbers), row in zip(panels, axes):
