@@ -29,6 +29,7 @@ import torch
 from otm import stopping
 from otm.filtering.sequential import ParticleFilter
 from otm.filtering.sir import resample_indices, take
+from otm.settings import FilterSettings
 
 
 def row_quantile(x: torch.Tensor, q: float) -> torch.Tensor:
@@ -49,8 +50,9 @@ class ABCSMCFilter(ParticleFilter):
     name = "abc_smc"
     state_keys = (*ParticleFilter.state_keys, "anchor", "inputs", "updated", "tolerances", "stages", "acceptance")
 
-    def __init__(self, particles: int, keep: float = 0.5, moves: int = 1, min_accept: float = 0.1,
-                 max_stages: int = 10):
+    def __init__(self, particles: int, keep: float = FilterSettings.abc_smc_keep,
+                 moves: int = FilterSettings.abc_smc_moves, min_accept: float = FilterSettings.abc_smc_min_accept,
+                 max_stages: int = FilterSettings.abc_smc_stages):
         super().__init__(particles)
         self.keep, self.moves = float(keep), int(moves)
         self.min_accept, self.max_stages = float(min_accept), int(max_stages)

@@ -24,38 +24,43 @@ def enkf_update(x_tangent: torch.Tensor, hx: torch.Tensor, y: torch.Tensor, nois
     ensemble and gain. W_i ~ N(0, noise_std^2 I_m) perturb the observation per member, so the
     analysis ensemble has the Kalman covariance in the linear-Gaussian case.
     """
-    n, m = hx.shape[-2:]
-    xt = x_tangent.double()
-    hxd = hx.double()
-    y = torch.as_tensor(y, dtype=torch.float64, device=hxd.device)
-    y = y.reshape(*y.shape[:-1], 1, m) if y.dim() else y.reshape(1, 1)
-    dx = xt - xt.mean(-2, keepdim=True)
-    dh = hxd - hxd.mean(-2, keepdim=True)
-    c_xh = dx.transpose(-1, -2) @ dh / (n - 1)                # (*lead, d, m)
-    c_hh = dh.transpose(-1, -2) @ dh / (n - 1)                # (*lead, m, m)
-    s = c_hh + noise_std ** 2 * torch.eye(m, dtype=torch.float64, device=hxd.device)
-    gain = torch.linalg.solve(s, c_xh.transpose(-1, -2)).transpose(-1, -2)   # (*lead, d, m)
+    xt, hxd, y = x_tangent.double(), hx.double(), _as_readings(y, hx)
+    c_xh, c_hh = _covariances(xt, hxd)
+    gain = _gain(c_xh, c_hh, noise_std ** 2)
     w = noise_std * torch.randn(hx.shape, generator=generator, dtype=torch.float64).to(hxd.device)
     return (xt + (y + w - hxd) @ gain.transpose(-1, -2)).to(x_tangent.dtype)
+
+
+def _as_readings(y, like: torch.Tensor) -> torch.Tensor:
+    """y (m,) or (*lead, m) as float64 (*lead, 1, m), to broadcast against the members' readings."""
+    m = like.shape[-1]
+    y = torch.as_tensor(y, dtype=torch.float64, device=like.device)
+    return y.reshape(*y.shape[:-1], 1, m) if y.dim() else y.reshape(1, 1)
+
+
+def _covariances(xt: torch.Tensor, ys: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The ensemble's C_xy (*lead, d, m) and C_yy (*lead, m, m) of states xt and readings ys (*lead, n, .)."""
+    n = ys.shape[-2]
+    dx = xt - xt.mean(-2, keepdim=True)
+    dy = ys - ys.mean(-2, keepdim=True)
+    return dx.transpose(-1, -2) @ dy / (n - 1), dy.transpose(-1, -2) @ dy / (n - 1)
+
+
+def _gain(c_xy: torch.Tensor, c_yy: torch.Tensor, ridge) -> torch.Tensor:
+    """K = C_xy (C_yy + ridge I)^-1, (*lead, d, m); ``ridge`` a number or (*lead, 1, 1)."""
+    eye = torch.eye(c_yy.shape[-1], dtype=torch.float64, device=c_yy.device)
+    return torch.linalg.solve(c_yy + ridge * eye, c_xy.transpose(-1, -2)).transpose(-1, -2)
 
 
 def enkf_update_simulated(x_tangent: torch.Tensor, y_sim: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     """x_i + K (y - y_sim_i) with K = C_xy C_yy^-1 from the members' simulated readings y_sim (*lead, n, m),
     their noise included: the perturbed-observation EnKF for a model that only simulates its readings (with
     additive Gaussian noise it is :func:`enkf_update` in law)."""
-    n, m = y_sim.shape[-2:]
-    xt, ys = x_tangent.double(), y_sim.double()
-    y = torch.as_tensor(y, dtype=torch.float64, device=ys.device)
-    y = y.reshape(*y.shape[:-1], 1, m) if y.dim() else y.reshape(1, 1)
-    dx = xt - xt.mean(-2, keepdim=True)
-    dy = ys - ys.mean(-2, keepdim=True)
-    c_xy = dx.transpose(-1, -2) @ dy / (n - 1)
-    c_yy = dy.transpose(-1, -2) @ dy / (n - 1)
+    xt, ys, y = x_tangent.double(), y_sim.double(), _as_readings(y, y_sim)
+    c_xy, c_yy = _covariances(xt, ys)
     # a reading that no member's noise moves (a saturated coordinate) would make C_yy singular
     ridge = 1e-9 * c_yy.diagonal(dim1=-2, dim2=-1).mean(-1).clamp_min(1e-12)[..., None, None]
-    gain = torch.linalg.solve(c_yy + ridge * torch.eye(m, dtype=torch.float64, device=ys.device),
-                              c_xy.transpose(-1, -2)).transpose(-1, -2)
-    return (xt + (y - ys) @ gain.transpose(-1, -2)).to(x_tangent.dtype)
+    return (xt + (y - ys) @ _gain(c_xy, c_yy, ridge).transpose(-1, -2)).to(x_tangent.dtype)
 
 
 def enkf_update_manifold(model, x: torch.Tensor, y: torch.Tensor,

@@ -63,8 +63,9 @@ class TemperedSMCFilter(ParticleFilter):
         self.scale: float = 0.5
 
     def supports(self, model):
-        if likelihood_refusal(model, "the tempered SMC reference"):
-            return likelihood_refusal(model, "the tempered SMC reference")
+        why = likelihood_refusal(model, "the tempered SMC reference")
+        if why:
+            return why
         if not callable(getattr(model, "transition_log_density", None)):
             return "the tempered SMC reference needs the model's transition density (transition_log_density)"
         return None

@@ -140,9 +140,13 @@ class SO3Marker(StateSpaceModel):
 
     def errors(self, truth, estimate):
         truth = truth.double()
+
+        def nearer_own(x):
+            a = self._orbit_sq_angles(x.double(), truth)
+            return (a[..., 0] < a[..., 1]).double()
+
         orbit = estimate.expectation(lambda x: self._orbit_sq_angles(x.double(), truth).amin(-1))
-        own = estimate.expectation(lambda x: (lambda a: (a[..., 0] < a[..., 1]).double())(
-            self._orbit_sq_angles(x.double(), truth)))
+        own = estimate.expectation(nearer_own)
         return {"orbit": orbit.double(), "balance": (own.double() - 0.5).square()}
 
     def __repr__(self) -> str:
