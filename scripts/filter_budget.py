@@ -1,0 +1,267 @@
+"""Accuracy per second: every filter's error against its wall time and its model simulations, over a
+sweep of budgets (`make filter-budget`).
+
+    python scripts/filter_budget.py [--cases s1 torus8] [--docs docs/filter-budget.md] [-- key=value]
+
+For each case, one `otm filter` run per budget point on the same simulations (the case's evaluation
+seeds): the baselines at N = 10^2 .. 10^6 particles, the OT filter at a few particle counts and at a
+fifth of its recipe's training iterations. Each point is the filter's headline error (and ED / floor
+where the case has a reference) with its 95% bootstrap interval over the simulations, placed at the
+filter's measured wall time and model simulations per run. Written to outputs/filter-budget/<time>/
+(budget.md, budget.json, budget.png) and, with --docs, to a dated page there.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from protocol import EVALUATION_SEEDS, FILTER_LABELS, interval, pool, run_filter
+from seed_tables import run_jobs, write_docs_page
+
+from otm.filtering.filters import REFERENCES
+
+#: the OT filter at a fifth of its recipe's training iterations (first update, later updates)
+FIFTH = "ot_fifth"
+#: every filter's colour, the same in every panel
+COLOURS = {"ot": "C3", FIFTH: "C1", "sir": "C0", "sir_reg": "C2", "sir_always": "C7", "sir_product": "C6",
+           "enkf": "C4", "abc": "C5"}
+
+
+@dataclass
+class BudgetCase:
+    title: str
+    #: the case's overrides of `otm filter`
+    base: list[str]
+    #: the headline error (mode-aware) and, with a reference, its name among the filters
+    error: str
+    reference: str | None
+    seeds: list[int]
+    #: (particles, filters) of every run; the OT filter's runs are at the sizes listed here
+    points: list[tuple[int, list[str]]]
+    #: the OT recipe's iterations (first update, later updates): the fifth-iterations run divides them
+    iterations: tuple[int, int]
+    #: the baselines the torus acceptance compares with ("the best SIR")
+    best_of: tuple[str, ...] = ("sir", "sir_reg")
+
+
+CHEAP_S1 = ["sir", "sir_reg", "sir_always", "enkf", "abc"]
+CHEAP_TORUS = ["sir", "sir_reg", "sir_product", "enkf"]
+
+CASES = {
+    "s1": BudgetCase(
+        "S1 dynamic (known velocity)", ["model=s1_dynamic", "~filter.u_assumed.unknown"], "angle", "exact",
+        EVALUATION_SEEDS[:2],
+        [(100, [*CHEAP_S1, "exact"]), (250, ["ot", *CHEAP_S1, "exact"]), (1000, ["ot", *CHEAP_S1, "exact"]),
+         (4000, ["ot", *CHEAP_S1, "exact"]), (10_000, [*CHEAP_S1, "exact"]),
+         (100_000, ["sir", "sir_reg", "sir_always", "exact"]), (1_000_000, ["sir", "sir_reg", "sir_always", "exact"])],
+        iterations=(1000, 100), best_of=("sir", "sir_reg", "sir_always")),
+    "torus8": BudgetCase(
+        "coupled T^8 (coupling 0.3)", ["model=torus_dynamic", "model.dim=8", "model.coupling=0.3"], "angle", None,
+        EVALUATION_SEEDS[:1],
+        [(250, ["ot", *CHEAP_TORUS]), (1000, ["ot", *CHEAP_TORUS]), (4000, ["ot", *CHEAP_TORUS]),
+         (10_000, CHEAP_TORUS), (100_000, CHEAP_TORUS), (1_000_000, ["sir", "sir_reg", "sir_product"])],
+        iterations=(300, 300)),
+    "torus16": BudgetCase(
+        "coupled T^16 (coupling 0.3)", ["model=torus_dynamic", "model.dim=16", "model.coupling=0.3"], "angle", None,
+        EVALUATION_SEEDS[:1],
+        [(250, ["ot", *CHEAP_TORUS]), (1000, ["ot", *CHEAP_TORUS]), (10_000, CHEAP_TORUS),
+         (100_000, CHEAP_TORUS), (1_000_000, ["sir", "sir_reg", "sir_product"])],
+        iterations=(600, 600)),
+}
+
+
+def runs_of(case: BudgetCase) -> list[tuple[str, list[str]]]:
+    """(folder name, overrides) of every run of the case, seed by seed."""
+    out = []
+    for seed in case.seeds:
+        for n, filters in case.points:
+            out.append((f"n{n}_seed{seed}", [*case.base, f"seed={seed}", f"filter.particles={n}",
+                                             f"filter.filters=[{','.join(filters)}]"]))
+        first, later = (max(1, i // 5) for i in case.iterations)
+        out.append((f"n1000_fifth_seed{seed}", [*case.base, f"seed={seed}", "filter.particles=1000",
+                                                f"filter.filters=[ot{',' + case.reference if case.reference else ''}]",
+                                                f"filter.iterations_first={first}", f"optimizer.iterations={later}"]))
+    return out
+
+
+def points(case: BudgetCase, results: dict[str, dict]) -> dict[str, list[dict]]:
+    """filter -> its budget points, cheapest first: N, seconds and simulations per run, and the pooled
+    error and ED / floor (value, low, high) over the case's seeds."""
+    by = {}
+    for name, res in results.items():
+        if "error" in res:
+            continue
+        setup = next(iter(res["setups"]))
+        for f, c in res["setups"][setup]["compute"].items():
+            if f in REFERENCES:
+                continue
+            key = FIFTH if "_fifth_" in name else f
+            tag = name.rsplit("_seed", 1)[0]
+            by.setdefault((key, tag), []).append(res)
+    out: dict[str, list[dict]] = {}
+    for (key, tag), ms in by.items():
+        f = "ot" if key == FIFTH else key
+        setup = next(iter(ms[0]["setups"]))
+        costs = [m["setups"][setup]["compute"][f] for m in ms]
+        point = {"particles": ms[0]["particles"],
+                 "seconds": sum(c["wall_s_per_run"] for c in costs) / len(costs),
+                 "simulations": sum(c["propagations"] + c["readings"] for c in costs) / len(costs),
+                 "error": interval(pool(ms, setup, f, f"{case.error}_rmse"), rms=True),
+                 "ed_over_floor": interval(pool(ms, setup, f, "ed_over_floor"))}
+        out.setdefault(key, []).append(point)
+    for key in out:
+        out[key].sort(key=lambda p: p["seconds"])
+    return out
+
+
+def label(key: str) -> str:
+    return "OT, a fifth of the iterations" if key == FIFTH else FILTER_LABELS.get(key, key)
+
+
+def best_within(curves: dict[str, list[dict]], names, seconds: float) -> tuple[str, dict] | None:
+    """The lowest-error point of the filters ``names`` that ran in at most ``seconds`` a run."""
+    cands = [(k, p) for k in names for p in curves.get(k, []) if p["seconds"] <= seconds]
+    return min(cands, key=lambda kp: kp[1]["error"][0]) if cands else None
+
+
+def verdict(case: BudgetCase, curves: dict[str, list[dict]]) -> str:
+    """Who is ahead at the OT filter's budgets: at each OT point, the best baseline that ran in no more time."""
+    ot = sorted(curves.get("ot", []) + curves.get(FIFTH, []), key=lambda p: p["seconds"])
+    others = [k for k in curves if k not in ("ot", FIFTH)]
+    said, below = [], []
+    for p in ot:
+        best = best_within(curves, others, p["seconds"])
+        sir = best_within(curves, case.best_of, p["seconds"])
+        if best is None:
+            continue
+        k, q = best
+        e, f = p["error"], q["error"]
+        how = ("OT is ahead" if e[2] < f[1] else f"{label(k)} is ahead" if f[2] < e[1]
+               else "within each other's intervals")
+        said.append(f"OT at N = {p['particles']:,} ({p['seconds']:.3g} s a run): {case.error} RMSE {e[0]:.3g} "
+                    f"[{e[1]:.3g}, {e[2]:.3g}]; the best baseline in as much time, {label(k)} at N = "
+                    f"{q['particles']:,} ({q['seconds']:.3g} s), {f[0]:.3g} [{f[1]:.3g}, {f[2]:.3g}]: {how}.")
+        if sir is not None:
+            below.append((p["seconds"], e[2] < sir[1]["error"][1]))
+    if not said:
+        return "No OT run finished."
+    # the torus acceptance: OT below the best SIR over a wall-time range of at least 3x
+    wins = [s for s, ok in below if ok]
+    span = max(wins) / min(wins) if wins else 0.0
+    sirs = [p for k in case.best_of for p in curves.get(k, [])]
+    best_ot = min(ot, key=lambda p: p["error"][0])
+    match = [p for p in sirs if p["error"][0] <= best_ot["error"][0]]
+    gap = (f" The best SIR ({', '.join(case.best_of)}) reaches OT's best error ({best_ot['error'][0]:.3g}) in "
+           f"{min(p['seconds'] for p in match):.3g} s a run, against OT's {best_ot['seconds']:.3g} s."
+           if match else " No SIR run reaches OT's best error.")
+    head = (f"**OT lies below the best SIR over a {span:.2g}x range of wall time.**" if span >= 3 else
+            f"OT's curve does not lie below the best SIR's over a 3x range of wall time "
+            f"({'nowhere' if not wins else f'a {span:.2g}x range'}).")
+    return head + gap + " " + " ".join(said)
+
+
+def plot(cases: list[tuple[BudgetCase, dict]], path: Path) -> None:
+    """A row per case: the headline error against seconds and against simulations a run (and ED / floor
+    against seconds where there is a reference), one curve per filter with 95% intervals."""
+    from otm.plots.style import figure, save
+
+    cols = 3
+    fig = figure("Accuracy per second", "each filter's error at several budgets, 95% intervals over the "
+                 "simulations", (13.5, 0.6 + 3.0 * len(cases)))
+    axes = fig.subplots(len(cases), cols, squeeze=False)
+    for (case, curves), row in zip(cases, axes):
+        panels = [("seconds", "error", f"{case.error} RMSE"), ("simulations", "error", f"{case.error} RMSE"),
+                  ("seconds", "ed_over_floor", "ED / floor")]
+        for ax, (x, y, ylabel) in zip(row, panels):
+            if y == "ed_over_floor" and case.reference is None:
+                ax.set_axis_off()
+                ax.text(0.5, 0.5, "no reference posterior\n(errors against the truth only)", ha="center",
+                        va="center", fontsize=8, transform=ax.transAxes)
+                continue
+            for k, pts in sorted(curves.items()):
+                pts = [p for p in pts if math.isfinite(p[y][0]) and p[x] > 0]
+                if not pts:
+                    continue
+                ot = k in ("ot", FIFTH)
+                xs, v = [p[x] for p in pts], [p[y] for p in pts]
+                ax.errorbar(xs, [t[0] for t in v], yerr=[[t[0] - t[1] for t in v], [t[2] - t[0] for t in v]],
+                            marker="o" if k != FIFTH else "s", ms=4, capsize=2, lw=2.2 if ot else 1.2,
+                            color=COLOURS.get(k, "C8"),
+                            label=label(k))
+            ax.set_xscale("log")
+            if y == "ed_over_floor":
+                ax.set_yscale("log")
+                ax.axhline(1.0, color="0.5", lw=0.8, ls="--")
+            ax.set_xlabel(f"{x} a run")
+            ax.set_ylabel(ylabel)
+            ax.set_title(case.title, fontsize=9)
+        row[0].legend(fontsize=6)
+    save(fig, path.parent, path.name)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cases", nargs="+", choices=sorted(CASES), default=list(CASES))
+    ap.add_argument("--jobs", type=int, default=1, help="runs at once (1: timings on a quiet core)")
+    ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--docs", type=Path, default=None)
+    argv = sys.argv[1:]
+    extra = argv[argv.index("--") + 1:] if "--" in argv else []
+    a = ap.parse_args(argv[:argv.index("--")] if "--" in argv else argv)
+    root = a.out or Path("outputs/filter-budget") / time.strftime("%Y-%m-%d_%H-%M-%S")
+    root.mkdir(parents=True, exist_ok=True)
+    t0, started = time.perf_counter(), time.time()
+    jobs = [(c, name, args) for c in a.cases for name, args in runs_of(CASES[c])]
+    done = run_jobs(lambda c, i: run_filter([*jobs[i][2], *extra], root / c / jobs[i][1]),
+                    [(c, i) for i, (c, _, _) in enumerate(jobs)], a.jobs)
+    results: dict[str, dict] = {}
+    for (c, name, _), res in zip(jobs, done):
+        results.setdefault(c, {})[name] = res
+    sections, panels, payload = [], [], {}
+    for c in a.cases:
+        case = CASES[c]
+        curves = points(case, results.get(c, {}))
+        payload[c] = curves
+        panels.append((case, curves))
+        lines = [f"| filter | N | s / run | simulations / run | {case.error} RMSE | ED / floor |", "|---|---|---|---|---|---|"]
+        for k, pts in sorted(curves.items()):
+            for p in sorted(pts, key=lambda p: p["particles"]):
+                e, d = p["error"], p["ed_over_floor"]
+                ed = f"{d[0]:.3g} [{d[1]:.3g}, {d[2]:.3g}]" if math.isfinite(d[0]) else "–"
+                lines.append(f"| {label(k)} | {p['particles']:,} | {p['seconds']:.3g} | {p['simulations']:.3g} | "
+                             f"{e[0]:.3f} [{e[1]:.3f}, {e[2]:.3f}] | {ed} |")
+        sections += [f"## {case.title}", "", verdict(case, curves), "",
+                     f"Seeds {', '.join(map(str, case.seeds))} (evaluation seeds), `{' '.join(case.base)}`.", "",
+                     *lines, ""]
+    runs = [p for p in root.glob("*/*/metrics.json")]
+    reused = sum(p.stat().st_mtime < started for p in runs)
+    cmd = f"python scripts/filter_budget.py --cases {' '.join(a.cases)}"
+    md = "\n".join(sections) + (f"\n`{cmd}`; runs in {root}" + (f" ({reused} of {len(runs)} reused from earlier "
+                                                                 f"invocations)" if reused else "") + ".\n")
+    (root / "budget.md").write_text(md)
+    (root / "budget.json").write_text(json.dumps(payload, indent=1))
+    plot(panels, root / "budget.png")
+    print(md)
+    if a.docs:
+        figure_path = a.docs.with_suffix(".png")
+        shutil.copyfile(root / "budget.png", figure_path)
+        intro = ("Which filter gives the best posterior for a time budget: each filter run at several budgets on the "
+                 "same simulations (evaluation seeds), its headline error (per-angle RMSE of the mode-aware "
+                 "posterior mean, signs kept) and, where an exact reference exists, its energy distance to it over "
+                 "the floor, against its wall time and its model simulations (propagations and readings) per run, "
+                 "one core each. The OT filter's budget is its particle count and its training iterations (a fifth "
+                 "of the recipe's: `filter.iterations_first`, `optimizer.iterations`).")
+        write_docs_page(a.docs, "Accuracy per second: `make filter-budget`", intro,
+                        f"![Accuracy per second]({figure_path.name})\n\n{md}", "make filter-budget",
+                        time.perf_counter() - t0)
+
+
+if __name__ == "__main__":
+    main()
