@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
 .DEFAULT_GOAL := help
-.PHONY: help install train filter test test-fast bench accuracy map-benchmark filter-accuracy filter-seeds scaling-filter localization likelihood-free reproduce reproduce-quick config-reference clean
+.PHONY: help install train filter test test-fast bench accuracy map-benchmark filter-accuracy filter-seeds scaling-filter localization likelihood-free filter-budget reproduce reproduce-quick config-reference clean
 
 help:  ## list the targets
 	@grep -E '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*## "}; {printf "  make %-16s %s\n", $$1, $$2}'
@@ -58,6 +58,9 @@ likelihood-free: $(STAMP)  ## docs/likelihood-free*.md: SE(2) landmarks, the cou
 	$(BIN)/python scripts/filter_benchmark.py landmarks --docs docs/likelihood-free.md $(ARGS)
 	$(BIN)/python scripts/filter_benchmark.py torus_lf --docs docs/likelihood-free-torus.md $(ARGS)
 	$(BIN)/python scripts/filter_benchmark.py marker --docs docs/likelihood-free-so3.md $(ARGS)
+
+filter-budget: $(STAMP)  ## docs/filter-budget.md: accuracy per second, every filter at several budgets (S1, coupled T^8 and T^16; ~1 h)
+	$(BIN)/python scripts/filter_budget.py --docs docs/filter-budget.md $(ARGS)
 
 reproduce: $(STAMP)  ## every figure of the paper's Sec. IV + RESULTS.md (outputs/reproduce/, docs/results.md)
 	$(BIN)/python scripts/reproduce.py --docs docs $(ARGS)
