@@ -43,8 +43,9 @@ class BudgetCase:
     error: str
     reference: str | None
     seeds: list[int]
-    #: (particles, filters) of every run; the OT filter's runs are at the sizes listed here
-    points: list[tuple[int, list[str]]]
+    #: (particles, filters) of every run, or (particles, filters, tag) where one size needs several runs
+    #: (each alone fits in memory); the OT filter's runs are at the sizes listed here
+    points: list[tuple]
     #: the OT recipe's iterations (first update, later updates): the fifth-iterations run divides them
     iterations: tuple[int, int]
     #: the baselines the torus acceptance compares with ("the best SIR")
@@ -72,7 +73,7 @@ CASES = {
         "coupled T^16 (coupling 0.3)", ["model=torus_dynamic", "model.dim=16", "model.coupling=0.3"], "angle", None,
         EVALUATION_SEEDS[:1],
         [(250, ["ot", *CHEAP_TORUS]), (1000, ["ot", *CHEAP_TORUS]), (10_000, CHEAP_TORUS),
-         (100_000, CHEAP_TORUS), (1_000_000, ["sir", "sir_reg", "sir_product"])],
+         (100_000, CHEAP_TORUS), (1_000_000, ["sir"], "sir"), (1_000_000, ["sir_reg"], "sir_reg")],
         iterations=(600, 600)),
 }
 
@@ -81,8 +82,8 @@ def runs_of(case: BudgetCase) -> list[tuple[str, list[str]]]:
     """(folder name, overrides) of every run of the case, seed by seed."""
     out = []
     for seed in case.seeds:
-        for n, filters in case.points:
-            out.append((f"n{n}_seed{seed}", [*case.base, f"seed={seed}", f"filter.particles={n}",
+        for n, filters, *tag in case.points:
+            out.append((f"n{n}{''.join('_' + t for t in tag)}_seed{seed}", [*case.base, f"seed={seed}", f"filter.particles={n}",
                                              f"filter.filters=[{','.join(filters)}]"]))
         first, later = (max(1, i // 5) for i in case.iterations)
         out.append((f"n1000_fifth_seed{seed}", [*case.base, f"seed={seed}", "filter.particles=1000",
@@ -133,10 +134,10 @@ def best_within(curves: dict[str, list[dict]], names, seconds: float) -> tuple[s
 
 def verdict(case: BudgetCase, curves: dict[str, list[dict]]) -> str:
     """Who is ahead at the OT filter's budgets: at each OT point, the best baseline that ran in no more time."""
-    ot = sorted(curves.get("ot", []) + curves.get(FIFTH, []), key=lambda p: p["seconds"])
+    ot = sorted([(k, p) for k in ("ot", FIFTH) for p in curves.get(k, [])], key=lambda kp: kp[1]["seconds"])
     others = [k for k in curves if k not in ("ot", FIFTH)]
     said, below = [], []
-    for p in ot:
+    for key, p in ot:
         best = best_within(curves, others, p["seconds"])
         sir = best_within(curves, case.best_of, p["seconds"])
         if best is None:
@@ -145,7 +146,7 @@ def verdict(case: BudgetCase, curves: dict[str, list[dict]]) -> str:
         e, f = p["error"], q["error"]
         how = ("OT is ahead" if e[2] < f[1] else f"{label(k)} is ahead" if f[2] < e[1]
                else "within each other's intervals")
-        said.append(f"OT at N = {p['particles']:,} ({p['seconds']:.3g} s a run): {case.error} RMSE {e[0]:.3g} "
+        said.append(f"{label(key)} at N = {p['particles']:,} ({p['seconds']:.3g} s a run): {case.error} RMSE {e[0]:.3g} "
                     f"[{e[1]:.3g}, {e[2]:.3g}]; the best baseline in as much time, {label(k)} at N = "
                     f"{q['particles']:,} ({q['seconds']:.3g} s), {f[0]:.3g} [{f[1]:.3g}, {f[2]:.3g}]: {how}.")
         if sir is not None:
@@ -156,7 +157,7 @@ def verdict(case: BudgetCase, curves: dict[str, list[dict]]) -> str:
     wins = [s for s, ok in below if ok]
     span = max(wins) / min(wins) if wins else 0.0
     sirs = [p for k in case.best_of for p in curves.get(k, [])]
-    best_ot = min(ot, key=lambda p: p["error"][0])
+    best_ot = min((p for _, p in ot), key=lambda p: p["error"][0])
     match = [p for p in sirs if p["error"][0] <= best_ot["error"][0]]
     gap = (f" The best SIR ({', '.join(case.best_of)}) reaches OT's best error ({best_ot['error'][0]:.3g}) in "
            f"{min(p['seconds'] for p in match):.3g} s a run, against OT's {best_ot['seconds']:.3g} s."
