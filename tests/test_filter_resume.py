@@ -19,8 +19,9 @@ def _loop(filters_fn, sim, model):
     return FilterLoop(model, sim, filters, gens, prior_seed=3, reference=reference, reference_ticks=[2, 5])
 
 
-@pytest.mark.parametrize("stop_at, case", [(1, "circle"), pytest.param(4, "circle", marks=pytest.mark.slow),
-                                           (3, "coupled torus")])
+# the circle's cases train the OT filter (~14 s each): the full suite runs them, the edit loop the torus
+@pytest.mark.parametrize("stop_at, case", [pytest.param(1, "circle", marks=pytest.mark.slow),
+                                           pytest.param(4, "circle", marks=pytest.mark.slow), (3, "coupled torus")])
 def test_a_loop_stopped_at_a_tick_resumes_to_the_same_numbers(stop_at, case):
     # every filter that keeps state between ticks: weights (sir, sir_reg), per-angle weights (sir_product),
     # tempering and proposal scales (smc_reference), the paths (gibbs_reference), the localised prior's draws (abc)
