@@ -63,8 +63,20 @@ CASES = {
          (4000, ["ot", *CHEAP_S1, "exact"]), (10_000, [*CHEAP_S1, "exact"]),
          (100_000, ["sir", "sir_reg", "sir_always", "exact"]), (1_000_000, ["sir", "sir_reg", "sir_always", "exact"])],
         iterations=(1000, 100), best_of=("sir", "sir_reg", "sir_always")),
+    "torus4": BudgetCase(
+        "coupled T^4 (coupling 0.3)", ["model=torus_dynamic", "model.dim=4", "model.coupling=0.3"], "angle", None,
+        EVALUATION_SEEDS[:1],
+        [(250, ["ot", *CHEAP_TORUS]), (1000, ["ot", *CHEAP_TORUS]), (4000, ["ot", *CHEAP_TORUS]),
+         (10_000, CHEAP_TORUS), (100_000, CHEAP_TORUS), (1_000_000, ["sir", "sir_reg", "sir_product"])],
+        iterations=(300, 300)),
     "torus8": BudgetCase(
         "coupled T^8 (coupling 0.3)", ["model=torus_dynamic", "model.dim=8", "model.coupling=0.3"], "angle", None,
+        EVALUATION_SEEDS[:1],
+        [(250, ["ot", *CHEAP_TORUS]), (1000, ["ot", *CHEAP_TORUS]), (4000, ["ot", *CHEAP_TORUS]),
+         (10_000, CHEAP_TORUS), (100_000, CHEAP_TORUS), (1_000_000, ["sir", "sir_reg", "sir_product"])],
+        iterations=(300, 300)),
+    "torus8_weak": BudgetCase(
+        "coupled T^8 (coupling 0.1)", ["model=torus_dynamic", "model.dim=8", "model.coupling=0.1"], "angle", None,
         EVALUATION_SEEDS[:1],
         [(250, ["ot", *CHEAP_TORUS]), (1000, ["ot", *CHEAP_TORUS]), (4000, ["ot", *CHEAP_TORUS]),
          (10_000, CHEAP_TORUS), (100_000, CHEAP_TORUS), (1_000_000, ["sir", "sir_reg", "sir_product"])],
