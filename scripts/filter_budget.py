@@ -55,6 +55,19 @@ class BudgetCase:
 CHEAP_S1 = ["sir", "sir_reg", "sir_always", "enkf", "abc"]
 CHEAP_TORUS = ["sir", "sir_reg", "sir_product", "enkf"]
 
+#: the coupled tori's budgets: OT at three sizes, the baselines up to 10^6
+TORUS_POINTS = [(250, ["ot", *CHEAP_TORUS]), (1000, ["ot", *CHEAP_TORUS]), (4000, ["ot", *CHEAP_TORUS]),
+                (10_000, CHEAP_TORUS), (100_000, CHEAP_TORUS), (1_000_000, ["sir", "sir_reg", "sir_product"])]
+
+
+def coupled_torus(dim: int, coupling: float, budgets: list[tuple]) -> BudgetCase:
+    """The coupled T^dim (seed 1000, errors against the truth), the recipe's iterations 300 per 8 angles."""
+    iterations = 300 * -(-dim // 8)
+    return BudgetCase(f"coupled T^{dim} (coupling {coupling})",
+                      ["model=torus_dynamic", f"model.dim={dim}", f"model.coupling={coupling}"], "angle", None,
+                      EVALUATION_SEEDS[:1], budgets, iterations=(iterations, iterations))
+
+
 CASES = {
     "s1": BudgetCase(
         "S1 dynamic (known velocity)", ["model=s1_dynamic", "~filter.u_assumed.unknown"], "angle", "exact",
@@ -63,30 +76,12 @@ CASES = {
          (4000, ["ot", *CHEAP_S1, "exact"]), (10_000, [*CHEAP_S1, "exact"]),
          (100_000, ["sir", "sir_reg", "sir_always", "exact"]), (1_000_000, ["sir", "sir_reg", "sir_always", "exact"])],
         iterations=(1000, 100), best_of=("sir", "sir_reg", "sir_always")),
-    "torus4": BudgetCase(
-        "coupled T^4 (coupling 0.3)", ["model=torus_dynamic", "model.dim=4", "model.coupling=0.3"], "angle", None,
-        EVALUATION_SEEDS[:1],
-        [(250, ["ot", *CHEAP_TORUS]), (1000, ["ot", *CHEAP_TORUS]), (4000, ["ot", *CHEAP_TORUS]),
-         (10_000, CHEAP_TORUS), (100_000, CHEAP_TORUS), (1_000_000, ["sir", "sir_reg", "sir_product"])],
-        iterations=(300, 300)),
-    "torus8": BudgetCase(
-        "coupled T^8 (coupling 0.3)", ["model=torus_dynamic", "model.dim=8", "model.coupling=0.3"], "angle", None,
-        EVALUATION_SEEDS[:1],
-        [(250, ["ot", *CHEAP_TORUS]), (1000, ["ot", *CHEAP_TORUS]), (4000, ["ot", *CHEAP_TORUS]),
-         (10_000, CHEAP_TORUS), (100_000, CHEAP_TORUS), (1_000_000, ["sir", "sir_reg", "sir_product"])],
-        iterations=(300, 300)),
-    "torus8_weak": BudgetCase(
-        "coupled T^8 (coupling 0.1)", ["model=torus_dynamic", "model.dim=8", "model.coupling=0.1"], "angle", None,
-        EVALUATION_SEEDS[:1],
-        [(250, ["ot", *CHEAP_TORUS]), (1000, ["ot", *CHEAP_TORUS]), (4000, ["ot", *CHEAP_TORUS]),
-         (10_000, CHEAP_TORUS), (100_000, CHEAP_TORUS), (1_000_000, ["sir", "sir_reg", "sir_product"])],
-        iterations=(300, 300)),
-    "torus16": BudgetCase(
-        "coupled T^16 (coupling 0.3)", ["model=torus_dynamic", "model.dim=16", "model.coupling=0.3"], "angle", None,
-        EVALUATION_SEEDS[:1],
-        [(250, ["ot", *CHEAP_TORUS]), (1000, ["ot", *CHEAP_TORUS]), (10_000, CHEAP_TORUS),
-         (100_000, CHEAP_TORUS), (1_000_000, ["sir"], "sir"), (1_000_000, ["sir_reg"], "sir_reg")],
-        iterations=(600, 600)),
+    "torus4": coupled_torus(4, 0.3, TORUS_POINTS),
+    "torus8": coupled_torus(8, 0.3, TORUS_POINTS),
+    "torus8_weak": coupled_torus(8, 0.1, TORUS_POINTS),
+    "torus16": coupled_torus(16, 0.3, [(250, ["ot", *CHEAP_TORUS]), (1000, ["ot", *CHEAP_TORUS]),
+                                       (10_000, CHEAP_TORUS), (100_000, CHEAP_TORUS),
+                                       (1_000_000, ["sir"], "sir"), (1_000_000, ["sir_reg"], "sir_reg")]),
 }
 
 
