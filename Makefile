@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
 .DEFAULT_GOAL := help
-.PHONY: help install train filter test test-fast bench accuracy map-benchmark filter-accuracy filter-seeds scaling-filter localization likelihood-free filter-budget reproduce reproduce-quick config-reference clean
+.PHONY: help install train filter test test-fast bench accuracy map-benchmark filter-accuracy filter-seeds scaling-filter localization likelihood-free filter-budget update-cost reproduce reproduce-quick config-reference clean
 
 help:  ## list the targets
 	@grep -E '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*## "}; {printf "  make %-16s %s\n", $$1, $$2}'
@@ -61,6 +61,9 @@ likelihood-free: $(STAMP)  ## docs/likelihood-free*.md: SE(2) landmarks, the cou
 
 filter-budget: $(STAMP)  ## docs/filter-budget.md: accuracy per second, every filter at several budgets (S1; the coupled T^4, T^8 at two couplings and T^16; ~1.3 h)
 	$(BIN)/python scripts/filter_budget.py --docs docs/filter-budget.md $(ARGS)
+
+update-cost: $(STAMP)  ## docs/update-cost.md: the OT filter's cost per update (S1 dynamic, SE(2) localization), before and after the amortised recipes (~8 min)
+	$(BIN)/python scripts/update_cost.py --docs docs/update-cost.md $(ARGS)
 
 reproduce: $(STAMP)  ## every figure of the paper's Sec. IV + RESULTS.md (outputs/reproduce/, docs/results.md)
 	$(BIN)/python scripts/reproduce.py --docs docs $(ARGS)

@@ -158,6 +158,25 @@ def energy_distances(x: torch.Tensor, y: torch.Tensor, runs_per_chunk: int | Non
     return torch.cat(out)
 
 
+def energy_distance_gaps(a: torch.Tensor, b: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """energy_distances(a, target) - energy_distances(b, target) per run, (K,), for features (K, n, D).
+
+    The target's own pair term cancels from the difference, so it is never computed: two thirds of
+    the work of the two distances.
+    """
+    n = max(a.shape[1], b.shape[1], target.shape[1])
+    runs_per_chunk = max(1, (1 << 24) // (n * n))
+    out = []
+    for i in range(0, a.shape[0], runs_per_chunk):
+        sl = slice(i, i + runs_per_chunk)
+        x, y, t = a[sl].double(), b[sl].double(), target[sl].double()
+        gap = (2.0 * torch.cdist(x, t).mean((-1, -2)) - torch.cdist(x, x).mean((-1, -2))
+               - 2.0 * torch.cdist(y, t).mean((-1, -2)) + torch.cdist(y, y).mean((-1, -2)))
+        out.append(gap)
+        stopping.check()
+    return torch.cat(out)
+
+
 def noise_floor(manifold, sample: Callable[[int], torch.Tensor], n: int, repeats: int = 5) -> float:
     """Expected energy distance between two independent size-n draws of ``sample``.
 

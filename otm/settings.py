@@ -393,6 +393,10 @@ class FilterSettings:
                                           "optimizer.iterations")
     lr_warm: float = setting(2e-4, "dynamic: Adam's learning rate at the warm-started steps")
     warm_start: bool = setting(True, "dynamic: later steps start from the previous step's networks")
+    train_every: int = setting(1, "dynamic, with warm_start: the OT filter trains its networks at the first "
+                                  "update and at every train_every-th update after it; the updates between "
+                                  "reuse the last trained networks (an amortised map: with gaussian_part its "
+                                  "Gaussian part is refitted and the correction checked at every update)")
     obs_per_particle: int = setting(30, "dynamic: simulated observations per particle in each step's "
                                         "training pairs")
     recentre: bool = setting(False, "dynamic: standardise the networks' inputs (embedded particles and "
@@ -450,6 +454,9 @@ class FilterSettings:
         check_int(k("iterations_first"), self.iterations_first, 1)
         check_number(k("lr_warm"), self.lr_warm, positive=True)
         check_bool(k("warm_start"), self.warm_start)
+        check_int(k("train_every"), self.train_every, 1)
+        require(self.train_every == 1 or self.warm_start, k("train_every"), self.train_every,
+                f"must be 1 while {k('warm_start')}=false: without a warm start every update trains afresh")
         check_int(k("obs_per_particle"), self.obs_per_particle, 1)
         check_bool(k("recentre"), self.recentre)
         check_bool(k("gaussian_part"), self.gaussian_part)

@@ -193,9 +193,9 @@ def test_bad_config_exits_2_with_one_line(workdir, args, key):
 def test_conditional_map_matches_kalman_posterior():
     """R^1, X ~ N(0, 1), Y = X + W, W ~ N(0, 0.5^2): posterior N(0.8 y, 0.2) for every y.
 
-    1500 outer iterations of the paper's recipe (batch 64, 10 inner steps, lr 1e-3 cosine-decayed)
-    on 10^4 joint samples take ~20 s on one core. Measured over seeds 0 and 1 at y in {-1, 0, 1, 1.5}:
-    |mean error| <= 0.035 and |variance error| <= 0.02 (10 %); the tolerances below are ~3x that.
+    1000 outer iterations of the paper's recipe (batch 64, 10 inner steps, lr 1e-3 cosine-decayed)
+    on 10^4 joint samples take ~15 s on one core. Measured over seeds 0, 1 and 2 at y in {-1, 0, 1, 1.5}:
+    |mean error| <= 0.06 and |variance error| <= 11 %; the tolerances below are 1.7x and 2.7x that.
     """
     torch.set_num_threads(1)
     model = LinearGaussian(noise_std=0.5)
@@ -204,7 +204,7 @@ def test_conditional_map_matches_kalman_posterior():
     phi, field = Potential(m, cond_dim=1), VectorField(m, cond_dim=1)
     g = torch.Generator().manual_seed(0)
     data = joint_training_data(model, 10_000, g)
-    trainer = Trainer(m, phi, field, OptimizerSettings(iterations=1500, phi_batch_size=64), seed=0)
+    trainer = Trainer(m, phi, field, OptimizerSettings(iterations=1000, phi_batch_size=64), seed=0)
     trainer.fit(data, progress=False)
     cmap = ConditionalMap.from_trainer(trainer)
     x = model.sample_prior(20_000, g)

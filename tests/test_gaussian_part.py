@@ -12,7 +12,7 @@ from otm.filtering.models import SE2Localization
 from otm.filtering.ot_filter import gaussian_conditional_map
 from otm.manifolds import SE2, SO3, Circle, Euclidean
 from otm.manifolds.se2 import compose, group_exp, inverse
-from otm.metrics import energy_distance, energy_distances
+from otm.metrics import energy_distance, energy_distance_gaps, energy_distances
 from otm.networks import build_networks
 from otm.settings import NetworkSettings
 from tests.test_user_model import ot_gap_to_kalman
@@ -129,6 +129,10 @@ def test_batched_energy_distances_agree_with_the_single_run_metric():
     want = torch.tensor([energy_distance(m, a[i], b[i]) for i in range(3)], dtype=torch.float64)
     torch.testing.assert_close(got, want, rtol=1e-6, atol=1e-9)
     assert got[0] < got[1] < got[2]
+    # the check's difference of two distances to one target, without the target's own pair term
+    c = torch.randn(3, 120, 4, generator=g) + 0.5
+    torch.testing.assert_close(energy_distance_gaps(b, c, a), energy_distances(b, a) - energy_distances(c, a),
+                               rtol=1e-9, atol=1e-12)
 
 
 def test_the_ot_filter_with_its_gaussian_part_tracks_the_kalman_posterior():
@@ -137,6 +141,20 @@ def test_the_ot_filter_with_its_gaussian_part_tracks_the_kalman_posterior():
     assert gap < 0.25 * post_sd, (gap, post_sd)
     kept = out.diagnostics["ot"]["gaussian_kept"]
     assert 0.0 <= kept <= 1.0
+
+
+def test_an_amortised_map_trains_every_kth_update_and_still_tracks_the_kalman_posterior(monkeypatch):
+    from otm.transport.trainer import Trainer
+    fits = []
+    fit = Trainer.fit
+    monkeypatch.setattr(Trainer, "fit", lambda self, *a, **k: fits.append(self.s.iterations) or fit(self, *a, **k))
+    gap, post_sd, out, _ = ot_gap_to_kalman(20, {"iterations_first": 50, "gaussian_part": True, "recentre": True,
+                                                 "train_every": 3})
+    # training at the 1st update (fresh), then at the 4th, 7th, ...; every update refits the Gaussian part
+    # and checks the reused correction, so it tracks the Kalman posterior as the trained-every-update filter does
+    updates = out.diagnostics["ot"]["updates"]
+    assert updates >= 4 and fits == [50] + [20] * ((updates - 1) // 3)
+    assert gap < 0.25 * post_sd, (gap, post_sd)
 
 
 def test_localization_ot_filter_with_the_group_chart_corrects_the_heading():

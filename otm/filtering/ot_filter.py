@@ -3,7 +3,10 @@
 At each measurement the filter trains, for every run at once (one stacked network, each run its
 own weights), the conditional map of eq. max-min-OT-FPF on its current particles paired with
 observations simulated through the model, and moves the particles with T(x, y) = exp_x(-U(x, y))
-at the run's real measurement. Later updates warm-start from the previous networks.
+at the run's real measurement. Later updates warm-start from the previous networks. With
+``filter.train_every`` = k > 1 the map is amortised: the networks train at the first update and at
+every k-th after it, and the updates between reuse them as they stand (with ``gaussian_part``, on
+that update's refitted Gaussian map, their correction checked against it).
 
 With ``filter.localise`` < 1 the training pairs come from the localised prior (as the static
 filter's :class:`~otm.filtering.conditional.LocalisedPrior`): fresh prior draws, each the
@@ -25,7 +28,7 @@ import torch
 from otm.filtering.conditional import ConditionalMap
 from otm.filtering.state_space import StateSpaceModel
 from otm.filtering.sequential import ParticleFilter
-from otm.metrics import energy_distances
+from otm.metrics import energy_distance_gaps
 from otm.networks import build_networks
 from otm.networks.fields import sym_sqrt
 from otm.transport.trainer import Trainer, TrainData
@@ -34,6 +37,9 @@ log = logging.getLogger(__name__)
 
 #: the most rounds of prior draws one localised update makes per run (the first included)
 LOCALISE_ROUNDS = 32
+#: the most held-out pairs per run on which the Gaussian part's check compares the two maps: its
+#: pairwise distances grow as the square, and 512 pairs resolve the failures it is there to catch
+CHECK_PAIRS = 512
 
 
 def _take(t: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
@@ -262,41 +268,55 @@ class OTFilter(ParticleFilter):
                 net.standardise_condition(yy.to(self.device))
                 if s.recentre:
                     net.standardise_state(moving.to(self.device))
-        perm = torch.argsort(torch.rand(x.shape[:2], generator=g), dim=1)  # one permutation per run
-        q_cond = torch.gather(yy, 1, perm.unsqueeze(-1).expand_as(yy))
         dev = self.device
-        data = TrainData(p=x.to(dev), q=x.to(dev), p_cond=yy.to(dev), q_cond=q_cond.to(dev))
-        opt = replace(self.opt, iterations=s.iterations_first if fresh else self.opt.iterations)
-        if not fresh:
-            # a fresh Adam's first steps move every weight by ~lr whatever its gradient; at the first
-            # update's lr that shakes a fitted map more than one measurement moves it
-            opt = replace(opt, lr=s.lr_warm, lr_final=min(opt.lr_final, s.lr_warm))
-        trainer = Trainer(model.manifold, self.phi, self.field, opt, seed=int(torch.randint(2 ** 31, (), generator=g)),
-                          device=dev, compile=self.compile)
-        with quiet("otm.transport.trainer"):
-            trainer.fit(data, progress=False)
+        if fresh or self.updates % s.train_every == 0:
+            networks = self.train(x, yy, fresh, g)
+        else:
+            networks = (self.phi, self.field)   # amortised: the last trained networks, as they stand
         if s.gaussian_part:
-            self.check_correction(trainer, g, *held_out)
-        self.x = ConditionalMap.from_trainer(trainer).apply(moving.to(dev), y.to(dev)).to(self.x.device)
+            self.check_correction(networks, g, *held_out)
+        self.x = ConditionalMap(model.manifold, *networks).apply(moving.to(dev), y.to(dev)).to(self.x.device)
         self.anchor, self.inputs = self.x, []
         self.updates += 1
 
-    def check_correction(self, trainer, generator, x, y_joint=None) -> None:
+    def train(self, x, yy, fresh: bool, g) -> tuple:
+        """Train the networks on the pairs (x, yy) (``filter.iterations_first`` when fresh, else
+        ``optimizer.iterations`` at ``filter.lr_warm``); the (phi, U) that map."""
+        dev = self.device
+        perm = torch.argsort(torch.rand(x.shape[:2], generator=g), dim=1)  # one permutation per run
+        q_cond = torch.gather(yy, 1, perm.unsqueeze(-1).expand_as(yy))
+        data = TrainData(p=x.to(dev), q=x.to(dev), p_cond=yy.to(dev), q_cond=q_cond.to(dev))
+        opt = replace(self.opt, iterations=self.settings.iterations_first if fresh else self.opt.iterations)
+        if not fresh:
+            # a fresh Adam's first steps move every weight by ~lr whatever its gradient; at the first
+            # update's lr that shakes a fitted map more than one measurement moves it
+            opt = replace(opt, lr=self.settings.lr_warm, lr_final=min(opt.lr_final, self.settings.lr_warm))
+        seed = int(torch.randint(2 ** 31, (), generator=g))
+        trainer = Trainer(self.model.manifold, self.phi, self.field, opt, seed=seed, device=dev, compile=self.compile)
+        with quiet("otm.transport.trainer"):
+            trainer.fit(data, progress=False)
+        return trainer.eval_networks
+
+    def check_correction(self, networks, generator, x, y_joint=None) -> None:
         """Keep each run's learned correction only where it beats the Gaussian map alone on held-out pairs.
 
-        Fresh pairs: joint (x, y) and independent (x, y~) with y~ permuted; the energy distance between
-        the pushed independent pairs (T(x, y~), y~) and the joint pairs, on standardised
-        [embed(x), y], for the map with and without the network. A run whose network does worse
-        (an unconverged or diverged max-min game) gets its correction zeroed, in phi too, so the next
-        update warm-starts that run from the Gaussian saddle point.
+        Fresh pairs (at most ``CHECK_PAIRS`` a run): joint (x, y) and independent (x, y~) with y~
+        permuted; the energy distance between the pushed independent pairs (T(x, y~), y~) and the joint
+        pairs, on standardised [embed(x), y], for the map with and without the network. A run whose
+        network does worse (an unconverged or diverged max-min game, or a reused correction that no
+        longer fits) gets its correction zeroed, in phi too, so the next update warm-starts that run
+        from the Gaussian saddle point.
         """
         model, m, dev = self.model, self.model.manifold, self.device
+        if x.shape[1] > CHECK_PAIRS:
+            keep = torch.argsort(torch.rand(x.shape[:2], generator=generator), dim=1)[:, :CHECK_PAIRS]
+            x, y_joint = _take(x, keep), (None if y_joint is None else _take(y_joint, keep))
         given = y_joint is not None   # held-out localised pairs: their readings, permuted, are independent of x
         y_joint = y_joint if given else model.observe(x, generator)
         perm = torch.argsort(torch.rand(x.shape[:2], generator=generator), dim=1)
         y_ind = _take(y_joint if given else model.observe(x, generator), perm)
         x, y_joint, y_ind = x.to(dev), y_joint.to(dev), y_ind.to(dev)
-        _, field = trainer.eval_networks
+        field = networks[1]
         with torch.no_grad():
             pushed = m.exp(x, -field(x, y_ind))
             gauss = m.exp(x, -field.gaussian_field(x, y_ind))
@@ -307,9 +327,9 @@ class OTFilter(ParticleFilter):
                 return (torch.cat([m.embed(z), y_ind], -1) - shift) / scale
 
             target = (target - shift) / scale
-            worse = energy_distances(features(pushed), target) > energy_distances(features(gauss), target)
+            worse = energy_distance_gaps(features(pushed), features(gauss), target) > 0
         if bool(worse.any()):
-            for net in {*trainer.eval_networks, self.phi, self.field}:
+            for net in {*networks, self.phi, self.field}:
                 net.drop_correction(worse)
         self.dropped += int(worse.sum())
         self.checked += int(worse.numel())

@@ -202,9 +202,14 @@ class FilterSetup:
         self.y = observation_setting(settings.model.y, self.model.obs_dim)
         self.opt = settings.optimizer
         f = settings.filter
-        # the trainings of one process share the compiled steps: a dynamic run counts all its steps
-        later = self.opt.iterations if f.warm_start else f.iterations_first
-        total = f.iterations_first + (f.steps - 1) * later if settings.dynamic else self.opt.iterations * f.stages
+        # the trainings of one process share the compiled steps: a dynamic run counts those of all its
+        # updates (the OT filter trains at the first and at every train_every-th after it)
+        if settings.dynamic:
+            later = self.opt.iterations if f.warm_start else f.iterations_first
+            trainings = math.ceil(self.updates_per_run() / f.train_every)
+            total = f.iterations_first + max(trainings - 1, 0) * later
+        else:
+            total = self.opt.iterations * f.stages
         self.compile = resolve_compile(settings.compile, total)
         if settings.dynamic:
             built = self.filters(0)   # a filter that cannot run this model: refused at start-up
@@ -228,6 +233,11 @@ class FilterSetup:
         y, _ = observation(self)
         prior = model.sample_prior(f.particles, generator(self.seed, "particles"))
         return check_observation(model, y, prior, generator(self.seed, "evidence"), refuse=self.y is not None)
+
+    def updates_per_run(self) -> int:
+        """The measurements of one run of ``filter.steps`` ticks (the model's schedule, from one simulated run)."""
+        sim = self.model.simulate(1, self.settings.filter.steps, torch.Generator().manual_seed(0))
+        return len(sim.obs_ticks)
 
     def filters(self, seed: int) -> dict:
         """The filters of ``filter.filters``, each refusing (ConfigError) a model it cannot run."""

@@ -7,10 +7,11 @@ filter:
   filters: [ot, sir, enkf, iekf]
   u_assumed: {}            # the filters receive the noisy odometry
   obs_per_particle: 10
-  iterations_first: 200    # training iterations of the OT filter at the first GPS update
+  iterations_first: 40     # training iterations of the OT filter at the first GPS update
+  train_every: 5           # amortised: the networks train at GPS updates 1, 6, 11, ...; the others reuse them (docs/update-cost.md)
   recentre: true           # the particles move 30 m and contract: standardise the maps on each update's particles
   gaussian_part: true      # the Gaussian OT map in SE(2)'s group chart, plus the network's checked correction
 optimizer:
-  iterations: 50           # at every later GPS update, warm-started
+  iterations: 10           # at every later training update, warm-started
   batch_size: 64
   ema_decay: 0.0
