@@ -63,7 +63,9 @@ S1 = Benchmark(
     title="The S1 dynamic filter under the evaluation protocol",
     intro=("The paper's dynamic S1 example (uniform prior, range sensor ell = 0.5, noise 0.1, process noise 0.1, "
            "20 steps, 1000 particles, 10 simulations per seed, 4 seeds), shipped recipe (`model=s1_dynamic`: the OT filter "
-           "trains each step's map on a localised prior, `filter.localise=0.2`), in two setups: the filters told "
+           "trains each step's map on a localised prior, `filter.localise=0.2`, as the Gaussian OT map in the chart "
+           "plus a checked network correction trained at every 5th update, `filter.train_every=5`), in two setups: "
+           "the filters told "
            "the true velocity (known) and told u = 0 (unknown). The exact grid filter is the reference."),
     model="s1_dynamic", filters=["ot", "abc", "sir", "sir_reg", "sir_always", "enkf", "exact"],
     configs=[("N = 1000", [])], errors=["angle", "f"], calibration=["hpd50", "hpd90"], seeds=EVALUATION_SEEDS[:4],
@@ -105,7 +107,7 @@ LOCALIZATION = Benchmark(
     intro=("UKF-M's SE(2) benchmark (Barrau & Bonnabel 2017, Sec. IV): odometry at 100 Hz around a 5 m circle in "
            "40 s, GPS at 1 Hz with std 1 m, initial heading error N(0, 45 deg^2); 30 runs per seed, shipped recipe "
            "(`model=se2_localization`: the OT filter's Gaussian OT map in SE(2)'s group chart plus a checked network "
-           "correction). The EnKF updates in the same group chart. No exact filter exists: errors are against the "
+           "correction, trained at every 5th GPS update). The EnKF updates in the same group chart. No exact filter exists: errors are against the "
            "truth; NEES / 3 is 1 for a consistent filter."),
     model="se2_localization", filters=["ot", "gaussian", "sir", "sir_reg", "enkf", "iekf"],
     configs=[("N = 100", ["filter.particles=100", "filter.simulations=30"]), ("N = 1000", ["filter.simulations=30"])],
@@ -123,7 +125,8 @@ LANDMARKS = Benchmark(
            "group chart, as the OT filter's Gaussian part) and ABC-SMC with an adaptive tolerance, the latter rerun "
            "at the OT filter's wall time and at its model simulations (an ABC-SMC move re-propagates a particle "
            "through the 100 odometry ticks since the last reading: each counts). 20 runs per seed. The OT filter's "
-           "recipe is `se2_localization`'s; on tuning seed 0 (4 runs) it was checked against two variants: without "
+           "recipe was `se2_localization`'s before that one was amortised (it trains at every update); on "
+           "tuning seed 0 (4 runs) it was checked against two variants: without "
            "its Gaussian part (9.5 deg, 1.04 m against 8.6 deg, 0.37 m) and with a localised prior "
            "(`filter.localise=0.2`: about 85 s an update, not finished). No exact filter exists: errors are "
            "against the truth; NEES / 3 is 1 for a consistent filter."),
