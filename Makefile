@@ -28,10 +28,10 @@ filter: $(STAMP)  ## the default filter: heading on the circle from one range re
 	$(BIN)/otm filter $(ARGS)
 
 test: $(STAMP)  ## the whole test suite (what CI runs), on TEST_JOBS workers (default 2)
-	$(BIN)/python -m pytest -n $(TEST_JOBS)
+	$(BIN)/python -m pytest -n $(TEST_JOBS) --dist worksteal
 
 test-fast: $(STAMP)  ## the edit loop: the suite without the tests marked slow
-	$(BIN)/python -m pytest -n $(TEST_JOBS) -m "not slow"
+	$(BIN)/python -m pytest -n $(TEST_JOBS) --dist worksteal -m "not slow"
 
 bench: $(STAMP)  ## training-loop speed against a plain eager loop, end-to-end times, scaling (~9 min, compiles included)
 	$(BIN)/python benchmarks/bench.py $(ARGS)

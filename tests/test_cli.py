@@ -82,9 +82,10 @@ def test_default_run_dir_is_timestamped(workdir):
 
 @pytest.mark.slow
 def test_seed_makes_runs_reproducible(workdir):
-    a, b, c = workdir / "a", workdir / "b", workdir / "c"
-    for d, seed in [(a, 3), (b, 3), (c, 4)]:
-        run_otm(["train", *TINY, f"seed={seed}", f"hydra.run.dir={d}"], workdir)
+    # seeds 3 and 4 as one sweep (one process), seed 3 again alone: the same numbers, whatever ran before it
+    run_otm(["train", "-m", *TINY, "seed=3,4", "hydra.sweep.dir=sweep"], workdir)
+    a, c, b = workdir / "sweep" / "0", workdir / "sweep" / "1", workdir / "b"
+    run_otm(["train", *TINY, "seed=3", f"hydra.run.dir={b}"], workdir)
     sa, sb, sc = (np.load(d / "samples.npz") for d in (a, b, c))
     np.testing.assert_array_equal(sa["forward"], sb["forward"])
     assert not np.array_equal(sa["forward"], sc["forward"])
