@@ -92,6 +92,9 @@ def test_a_bad_train_value_names_key_value_and_what_is_allowed(change, line):
     ({"filter": {"particles": 1}}, "filter.particles=1: must be >= 2"),
     ({"model": {"mode": "dynamic"}, "filter": {"abc_smc_keep": 1.0}},
      "filter.abc_smc_keep=1.0: must lie in (0, 1) (the share of the particles a stage keeps)"),
+    ({"model": {"mode": "dynamic"}, "filter": {"train_every": 0}}, "filter.train_every=0: must be >= 1"),
+    ({"model": {"mode": "dynamic"}, "filter": {"train_every": 3, "warm_start": False}},
+     "filter.train_every=3: must be 1 while filter.warm_start=false"),
 ])
 def test_a_bad_filter_value_names_key_value_and_what_is_allowed(change, line):
     """Each bad value fails while the run is built (FilterSetup), before any work, with one line."""
