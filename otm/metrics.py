@@ -139,23 +139,32 @@ def energy_distance(manifold, x: torch.Tensor, y: torch.Tensor, chunk: int = 204
     return max(value, 0.0)  # it is >= 0 exactly; only round-off goes below
 
 
+def _per_run(fn: Callable[..., torch.Tensor], *tensors: torch.Tensor,
+             runs_per_chunk: int | None = None) -> torch.Tensor:
+    """fn on float64 slices of stacked runs (K, n, D), a few runs at a time (default: as many as keep
+    each distance matrix under 2^24 entries), concatenated: (K,)."""
+    if runs_per_chunk is None:
+        runs_per_chunk = max(1, (1 << 24) // (max(t.shape[1] for t in tensors) ** 2))
+    out = []
+    for i in range(0, tensors[0].shape[0], runs_per_chunk):
+        out.append(fn(*(t[i:i + runs_per_chunk].double() for t in tensors)))
+        stopping.check()
+    return torch.cat(out)
+
+
+def _mean_distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    return torch.cdist(a, b).mean((-1, -2))
+
+
 def energy_distances(x: torch.Tensor, y: torch.Tensor, runs_per_chunk: int | None = None) -> torch.Tensor:
     """V-statistic energy distances between feature vectors x (K, n, D) and y (K, m, D), run by run: (K,).
 
-    For stacked runs (a filter's), on features already in R^D; float64, a few runs at a time
-    (default: as many as keep each distance matrix under 2^24 entries).
+    For stacked runs (a filter's), on features already in R^D; float64, a few runs at a time.
     """
-    if runs_per_chunk is None:
-        runs_per_chunk = max(1, (1 << 24) // (max(x.shape[1], y.shape[1]) ** 2))
-    out = []
-    for i in range(0, x.shape[0], runs_per_chunk):
-        a, b = x[i:i + runs_per_chunk].double(), y[i:i + runs_per_chunk].double()
-        sab = torch.cdist(a, b).mean((-1, -2))
-        saa = torch.cdist(a, a).mean((-1, -2))
-        sbb = torch.cdist(b, b).mean((-1, -2))
-        out.append((2.0 * sab - saa - sbb).clamp_min(0.0))
-        stopping.check()
-    return torch.cat(out)
+    def ed(a, b):
+        return (2.0 * _mean_distance(a, b) - _mean_distance(a, a) - _mean_distance(b, b)).clamp_min(0.0)
+
+    return _per_run(ed, x, y, runs_per_chunk=runs_per_chunk)
 
 
 def energy_distance_gaps(a: torch.Tensor, b: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -164,17 +173,11 @@ def energy_distance_gaps(a: torch.Tensor, b: torch.Tensor, target: torch.Tensor)
     The target's own pair term cancels from the difference, so it is never computed: two thirds of
     the work of the two distances.
     """
-    n = max(a.shape[1], b.shape[1], target.shape[1])
-    runs_per_chunk = max(1, (1 << 24) // (n * n))
-    out = []
-    for i in range(0, a.shape[0], runs_per_chunk):
-        sl = slice(i, i + runs_per_chunk)
-        x, y, t = a[sl].double(), b[sl].double(), target[sl].double()
-        gap = (2.0 * torch.cdist(x, t).mean((-1, -2)) - torch.cdist(x, x).mean((-1, -2))
-               - 2.0 * torch.cdist(y, t).mean((-1, -2)) + torch.cdist(y, y).mean((-1, -2)))
-        out.append(gap)
-        stopping.check()
-    return torch.cat(out)
+    def gap(x, y, t):
+        return (2.0 * _mean_distance(x, t) - _mean_distance(x, x)
+                - 2.0 * _mean_distance(y, t) + _mean_distance(y, y))
+
+    return _per_run(gap, a, b, target)
 
 
 def noise_floor(manifold, sample: Callable[[int], torch.Tensor], n: int, repeats: int = 5) -> float:
