@@ -170,8 +170,8 @@ def energy_distances(x: torch.Tensor, y: torch.Tensor, runs_per_chunk: int | Non
 def energy_distance_gaps(a: torch.Tensor, b: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """energy_distances(a, target) - energy_distances(b, target) per run, (K,), for features (K, n, D).
 
-    The target's own pair term cancels from the difference, so it is never computed: two thirds of
-    the work of the two distances.
+    The target's own pair term cancels from the difference, so it is never computed: four of the
+    two distances' six pairwise means.
     """
     def gap(x, y, t):
         return (2.0 * _mean_distance(x, t) - _mean_distance(x, x)
