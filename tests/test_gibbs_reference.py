@@ -114,3 +114,25 @@ def test_past_its_window_the_path_keeps_an_anchor_and_the_posterior():
     assert gibbs.anchored and gibbs.path.shape[2] == 4 and len(gibbs.inputs) == len(gibbs.readings) == 3
     exact = run(ProductGridFilter(n_grid=2048), model, sim, 8)
     agree(gibbs.x, moments(exact.posterior_draws(200_000, G().manual_seed(1))).mean(1))
+
+
+def test_a_class_of_angles_drawn_at_once_draws_what_one_by_one_draws():
+    model = TorusRangeSensor(dim=6, coupling=0.4)
+    f = PathGibbsFilter(20)
+    assert sorted(c.tolist() for c in f._classes(f._dependents(model))) == [[0, 3], [1, 4], [2, 5]]
+    sim = model.simulate(2, 3, G().manual_seed(4))
+    f = run(f, model, sim, 3)
+    # every chain the same path: each draw below is from one conditional, its moments a mean over chains
+    same = f.path[:, :1].expand(-1, 20_000, -1, -1).clone()
+    together, apart = same.clone(), same.clone()
+    f._draw_angle_paths(together, torch.tensor([0, 3]), f.window)
+    f._draw_angle_paths(apart, torch.tensor([0]), f.window)
+    f._draw_angle_paths(apart, torch.tensor([3]), f.window)
+    a, b = together[..., [0, 3]], apart[..., [0, 3]]
+    assert torch.equal(together[..., [1, 2, 4, 5]], same[..., [1, 2, 4, 5]])
+    fa = torch.cat([a.cos(), a.sin()], -1).flatten(2)
+    fb = torch.cat([b.cos(), b.sin()], -1).flatten(2)
+    se = ((fa.var(1) + fb.var(1)) / fa.shape[1]).sqrt()
+    assert bool(((fa.mean(1) - fb.mean(1)).abs() < 5 * se + 1e-3).all())
+    # and the draws move: the conditional is not the point they started from
+    assert float((a - same[..., [0, 3]]).abs().mean()) > 0.01

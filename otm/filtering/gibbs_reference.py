@@ -6,7 +6,8 @@ wrapped, and each read by its own sensor, the posterior of one angle's path thet
 other angles' paths is a hidden Markov chain on the circle: its own reading and the moves of the
 angles whose mean depends on it at every tick (unary terms), its own move between ticks (a pairwise
 term). Forward filtering on ``n_grid`` cells and backward sampling draw that path exactly up to the
-grid, every mode of it included.
+grid, every mode of it included. Angles that share no term of the path density (no one moves with
+another, no two move a third) are drawn together, from one evaluation of the means at every cell.
 
 At every measurement the chains' paths, extended by one propagation, take the new reading in
 tempering stages (p(y | x)^beta, each step of beta keeping half the effective sample size), are
@@ -58,15 +59,11 @@ class PathGibbsModel:
         """log p(y_i | theta_i) of each angle's own reading: (K, n, d) for points (K, n, d), y (K, d)."""
         raise NotImplementedError
 
-    # optional, both or neither: the mirror moves
+    # optional: the mirror moves
     def path_mirror(self, path: torch.Tensor, inputs: list) -> torch.Tensor:
         """An involution of paths (K, C, T + 1, d), applied angle by angle, that maps a path onto another
         mode of the posterior (for a range sensor: the last state theta -> -theta, the earlier ones such
         that the path moves as the original does); ``inputs``: the T inputs between the states."""
-        raise NotImplementedError
-
-    def transition_log_density(self, x_prev: torch.Tensor, x: torch.Tensor, u) -> torch.Tensor:
-        """log p(x | x_prev) summed over the angles: (K, n) for points (K, n, d)."""
         raise NotImplementedError
 
 
@@ -109,7 +106,8 @@ class PathGibbsFilter(ParticleFilter):
         # the paths, and one chunk's messages (cells x window, float64) and mean evaluations
         d, g = model.gibbs_angles, self.n_grid
         paths = 2 * runs * self.n * (self.window + 2) * d * 8
-        chunk = runs * CHUNK * g * (2 * self.window + 3 * d) * 8
+        widest = max(len(c) for c in self._classes(self._dependents(model)))
+        chunk = runs * (CHUNK // widest + 1) * g * (2 * self.window * widest + 3 * d) * 8
         return [("filter.reference_chains", self.n, paths + chunk)]
 
     def start(self, model, sim, generator, prior_generator=None):
@@ -121,8 +119,8 @@ class PathGibbsFilter(ParticleFilter):
         kern = wrapped_normal_log(self.cells, model.process_std)
         self.kernel_fft = torch.fft.rfft(torch.softmax(kern, -1))
         self.dependents = self._dependents(model)
-        mirrors = all(callable(getattr(model, h, None)) for h in ("path_mirror", "transition_log_density"))
-        self.blocks = self._blocks(self.dependents) if mirrors else []
+        self.classes = self._classes(self.dependents)
+        self.blocks = self._blocks(self.dependents) if callable(getattr(model, "path_mirror", None)) else []
 
     @staticmethod
     def _dependents(model) -> list[torch.Tensor]:
@@ -179,12 +177,14 @@ class PathGibbsFilter(ParticleFilter):
         """``sweeps`` Gibbs sweeps over the angles, each angle's last ``window`` + 1 states drawn, then (with
         ``mirror``) the mirror moves; chunk by chunk of the chains."""
         chunks = []
-        for lo in range(0, self.path.shape[1], CHUNK):
-            p = self.path[:, lo:lo + CHUNK].clone()
+        # a chunk's messages grow with the widest class: as many chains as keep them at CHUNK chains' worth
+        width = CHUNK // max(len(c) for c in self.classes) + 1
+        for lo in range(0, self.path.shape[1], width):
+            p = self.path[:, lo:lo + width].clone()
             for _ in range(sweeps):
-                for angle in torch.randperm(self.model.gibbs_angles, generator=self.generator).tolist():
+                for c in torch.randperm(len(self.classes), generator=self.generator).tolist():
                     stopping.check()
-                    self._draw_angle_path(p, angle, window)
+                    self._draw_angle_paths(p, self.classes[c], window)
                 if mirror:
                     self._mirror_moves(p)
             chunks.append(p)
@@ -192,9 +192,11 @@ class PathGibbsFilter(ParticleFilter):
 
     def _path_log_density(self, p: torch.Tensor) -> torch.Tensor:
         """log of the path posterior up to a constant, for the chains' paths p (K, C, T + 1, d): (K, C)."""
+        # the moves' density as the path draws take it (the nearest image), so both kinds of move keep one target
         m, out = self.model, 0.0
         for s in range(p.shape[2] - 1):
-            out = out + m.transition_log_density(p[:, :, s], p[:, :, s + 1], self.inputs[s]).double()
+            mean = m.transition_mean(p[:, :, s], self.inputs[s]).double()
+            out = out + wrapped_normal_log(p[:, :, s + 1] - mean, m.process_std).sum(-1)
             if self.readings[s] is not None:
                 out = out + m.angle_log_likelihoods(self.readings[s], p[:, :, s + 1]).double().sum(-1)
         return out
@@ -218,6 +220,32 @@ class PathGibbsFilter(ParticleFilter):
             current = torch.where(accept, cand, current)
 
     @staticmethod
+    def _classes(dependents: list[torch.Tensor]) -> list[torch.Tensor]:
+        """The angles in classes that share no term of the path density: no angle of a class moves with
+        another's value, and no two move one angle's mean. Given the rest, a class's paths are independent,
+        so one evaluation of the means at every cell serves all of them, and their draws are exact together.
+        A greedy colouring, the fewest classes over a few orders of the angles."""
+        d = len(dependents)
+        near = [set(x.tolist()) for x in dependents]
+        conflict = [set() for _ in range(d)]
+        for k in range(d):
+            for j in range(d):
+                if j != k and (j in near[k] or k in near[j] or near[k] & near[j]):
+                    conflict[k].add(j)
+        gen = torch.Generator().manual_seed(0)
+        orders = [list(range(d))] + [torch.randperm(d, generator=gen).tolist() for _ in range(16)]
+        best = None
+        for order in orders:
+            colour: dict[int, int] = {}
+            for k in order:
+                taken = {colour[j] for j in conflict[k] if j in colour}
+                colour[k] = min(c for c in range(d) if c not in taken)
+            n = max(colour.values()) + 1
+            if best is None or n < len(best):
+                best = [sorted(k for k in range(d) if colour[k] == c) for c in range(n)]
+        return [torch.tensor(c) for c in best]
+
+    @staticmethod
     def _blocks(dependents: list[torch.Tensor]) -> list[torch.Tensor]:
         """The balls {j : dist(k, j) <= r} of the dependence graph, every centre k and radius r, distinct."""
         d = len(dependents)
@@ -237,41 +265,46 @@ class PathGibbsFilter(ParticleFilter):
                 ball |= frontier
         return [torch.tensor(b) for b in balls]
 
-    def _slice_terms(self, p: torch.Tensor, angle: int, s: int):
-        """At state s of the chains' paths p (K, C, T + 1, d), for angle ``angle`` set to every cell: its own
-        mean at s + 1 (K, C, G) and the log-density of its dependents' moves to s + 1 (K, C, G)."""
+    def _slice_terms(self, p: torch.Tensor, angles: torch.Tensor, s: int):
+        """At state s of the chains' paths p (K, C, T + 1, d), for each of a class's ``angles`` (a) set to
+        every cell: its own mean at s + 1 (K, C, a, G) and the log-density of its dependents' moves to s + 1
+        (K, C, a, G). The class's angles share no dependent, so all of them are set at once."""
         kk, c, _, d = p.shape
         g = self.n_grid
         # in single precision: the means' round-off (~1e-7 rad) is far below a cell
         x = p[:, :, s].float().unsqueeze(2).expand(kk, c, g, d).clone()
-        x[..., angle] = self.cells.float()
+        x[..., angles] = self.cells.float()[:, None]
         u = self.inputs[s]
         mean = self.model.transition_mean(x.reshape(kk, c * g, d), None if u is None else u.float())
         mean = mean.reshape(kk, c, g, d)
-        dep = self.dependents[angle]
-        nxt = p[:, :, s + 1].unsqueeze(2)
-        unary = wrapped_normal_log(nxt[..., dep] - mean[..., dep].double(), self.model.process_std).sum(-1)
-        return mean[..., angle].double(), unary
+        deps = torch.cat([self.dependents[k] for k in angles.tolist()])     # disjoint within a class
+        owner = torch.zeros(len(deps), len(angles), dtype=torch.float64)     # owner[j, i]: deps[j] moves with angles[i]
+        owner[torch.arange(len(deps)), torch.repeat_interleave(
+            torch.arange(len(angles)), torch.tensor([len(self.dependents[k]) for k in angles.tolist()]))] = 1.0
+        nxt = p[:, :, s + 1, deps].unsqueeze(2)
+        unary = wrapped_normal_log(nxt - mean[..., deps].double(), self.model.process_std) @ owner  # (K, C, G, a)
+        return mean[..., angles].double().transpose(-1, -2), unary.transpose(-1, -2)
 
-    def _draw_angle_path(self, p: torch.Tensor, angle: int, window: int) -> None:
-        """Replace angle ``angle``'s path in the chains p (K, C, T + 1, d) by a draw of its conditional
-        (forward filtering on the cells, backward sampling), in place."""
+    def _draw_angle_paths(self, p: torch.Tensor, angles: torch.Tensor, window: int) -> None:
+        """Replace the paths of a class's ``angles`` (a) in the chains p (K, C, T + 1, d) by draws of their
+        conditional (forward filtering on the cells, backward sampling), in place."""
         kk, c, t1, _ = p.shape
+        a = len(angles)
         g, std, dx = self.n_grid, self.model.process_std, TWO_PI / self.n_grid
         s0 = max(int(self.anchored), t1 - 1 - window)
         alphas, means = [], []
         for s in range(s0, t1):
-            logp = torch.zeros(kk, c, g, dtype=torch.float64)
+            logp = torch.zeros(kk, c, a, g, dtype=torch.float64)
             if self._lik[s] is not None:     # the last reading tempered (beta)
-                lik = self._lik[s][:, None, :, angle]
-                logp = logp + (lik * self.beta[:, None, None] if s == t1 - 1 else lik)
+                lik = self._lik[s][:, None, :, angles].transpose(-1, -2)
+                logp = logp + (lik * self.beta[:, None, None, None] if s == t1 - 1 else lik)
             if s > s0:
                 logp = logp + self._push(alphas[-1], means[-1]).clamp_min(1e-300).log()
             elif s0 > 0:       # the state before the window stays: its move into the window
-                start = self.model.transition_mean(p[:, :, s0 - 1], self.inputs[s0 - 1]).double()[..., angle]
+                start = self.model.transition_mean(p[:, :, s0 - 1], self.inputs[s0 - 1]).double()[..., angles]
                 logp = logp + wrapped_normal_log(self.cells - start[..., None], std)
             if s < t1 - 1:
-                mean, unary = self._slice_terms(p, angle, s)
+                mean, unary = self._slice_terms(p, angles, s)
                 logp = logp + unary
                 means.append(mean)
             alphas.append(torch.softmax(logp, -1))
@@ -280,7 +313,7 @@ class PathGibbsFilter(ParticleFilter):
         for s in range(t1 - 2, s0 - 1, -1):
             w = alphas[s - s0].clamp_min(1e-300).log() + wrapped_normal_log(new[-1][..., None] - means[s - s0], std)
             new.append(self._in_cell(self._draw_cell(torch.softmax(w, -1)), dx))
-        p[:, :, s0:, angle] = torch.stack(new[::-1], 2)
+        p[:, :, s0:, angles] = torch.stack(new[::-1], 2)
 
     def _draw_cell(self, prob: torch.Tensor) -> torch.Tensor:
         """One cell per chain from its probabilities (..., G), by the inverse of their running sum."""
