@@ -100,7 +100,8 @@ TORUS = Benchmark(
                   "the same sampler with twice the chains and twice the sweeps (`gibbs_reference_long`), its ED / "
                   "floor to that larger run. (At d = 2 with coupling 0.3, tests/test_gibbs_reference.py checks it "
                   "against an exact joint grid filter.) A check passes with the error within the other's interval "
-                  "and ED / floor at most 2 (its upper 95% bound)."))
+                  "and ED / floor at most 2 (its upper 95% bound); below each table, the ED / floor at each scored "
+                  "tick."))
 
 LOCALIZATION = Benchmark(
     title="SE(2) localization under the evaluation protocol",
@@ -274,6 +275,21 @@ def verdict(bench: Benchmark, numbers: dict) -> str:
     return "; ".join(dict.fromkeys(parts)) + "." if parts else ""
 
 
+def per_tick(mains: list[dict], setup: str) -> str:
+    """The checked reference's ED / floor at every scored tick: the simulations' mean energy distance over
+    their mean floor (the table's ED / floor is each simulation's mean over these ticks)."""
+    ticks: dict[str, list[float]] = {}
+    for m in mains:
+        for name, by_tick in m["setups"][setup]["ed_over_floor"].items():
+            for t, v in by_tick.items():
+                if v is not None:
+                    ticks.setdefault(t, []).append(v)
+    if not ticks:
+        return ""
+    cells = ", ".join(f"{t}: {sum(v) / len(v):.3g}" for t, v in sorted(ticks.items(), key=lambda kv: int(kv[0])))
+    return f"ED / floor at each scored tick (mean distance over mean floor, tick: value): {cells}."
+
+
 def reference_verdict(bench: Benchmark, numbers: dict) -> str:
     """Whether a reference passes a check beside a better one (the exact filter, or its own larger run):
     the same error within the intervals and an energy distance to the better one within 2x the floor."""
@@ -381,7 +397,7 @@ def main() -> None:
             for setup in (list(mains[0]["setups"]) if mains else []):
                 lines, numbers = table(bench, results, label, setup, equal=False)
                 said = reference_verdict(bench, numbers)
-                sections += [f"### {label}", "", said, "", *lines, ""]
+                sections += [f"### {label}", "", said, "", *lines, "", per_tick(mains, setup), ""]
                 if said.startswith("**The reference fails"):
                     ed = numbers[next(k for k in numbers if k in REFERENCES and k != reference_of(list(numbers)))][
                         "ed_over_floor"]

@@ -28,3 +28,14 @@ def test_equal_rows_are_named_by_their_baseline():
     assert equal_label("sir_equal_time") == "SIR at OT's wall time"
     assert equal_label("abc_smc_equal_simulations") == "ABC-SMC at OT's simulations"
     assert equal_label("abc_smc") is None and equal_label("ot") is None
+
+
+def test_a_reference_check_reports_its_energy_distance_tick_by_tick():
+    from filter_benchmark import per_tick
+
+    def seed(values):
+        return {"setups": {"default": {"ed_over_floor": {"gibbs_reference": values}}}}
+
+    line = per_tick([seed({"1": 1.5, "5": 40.0, "20": None}), seed({"1": 2.5, "5": 10.0, "20": 1.0})], "default")
+    assert line.endswith("1: 2, 5: 25, 20: 1.")
+    assert per_tick([], "default") == ""
