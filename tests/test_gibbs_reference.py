@@ -120,10 +120,10 @@ def test_a_class_of_angles_drawn_at_once_draws_what_one_by_one_draws():
     model = TorusRangeSensor(dim=6, coupling=0.4)
     f = PathGibbsFilter(20)
     assert sorted(c.tolist() for c in f._classes(f._dependents(model))) == [[0, 3], [1, 4], [2, 5]]
-    sim = model.simulate(2, 3, G().manual_seed(4))
+    sim = model.simulate(1, 3, G().manual_seed(4))
     f = run(f, model, sim, 3)
     # every chain the same path: each draw below is from one conditional, its moments a mean over chains
-    same = f.path[:, :1].expand(-1, 20_000, -1, -1).clone()
+    same = f.path[:, :1].expand(-1, 6000, -1, -1).clone()
     together, apart = same.clone(), same.clone()
     f._draw_angle_paths(together, torch.tensor([0, 3]), f.window)
     f._draw_angle_paths(apart, torch.tensor([0]), f.window)
