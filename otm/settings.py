@@ -375,6 +375,9 @@ class FilterSettings:
     reference_sweeps: int = setting(1, "dynamic, gibbs_reference: Gibbs sweeps over the angles' paths at every "
                                        "measurement")
     reference_cells: int = setting(128, "dynamic, gibbs_reference: grid cells per angle of its path draws")
+    reference_anneal: bool = setting(False, "dynamic, gibbs_reference: at filter.ed_ticks (those it is scored at) "
+                                            "draw the chains afresh by annealing the model's coupling from 0, "
+                                            "so that the sign patterns of coupled angles carry their weights")
     ess_threshold: float = setting(0.5, "dynamic, sir and sir_reg: resample when the effective sample size falls "
                                         "below this fraction of filter.particles")
     sir_bandwidth: float = setting(1.0, "dynamic, sir_reg: the kernel jitter after resampling, in units of the "
@@ -447,6 +450,7 @@ class FilterSettings:
         check_int(k("reference_particles"), self.reference_particles, 2)
         check_int(k("reference_chains"), self.reference_chains, 2)
         check_int(k("reference_sweeps"), self.reference_sweeps, 1)
+        check_bool(k("reference_anneal"), self.reference_anneal)
         check_int(k("reference_cells"), self.reference_cells, 16)
         check_int(k("reference_moves"), self.reference_moves, 1)
         check_number(k("localise_side"), self.localise_side, low=0.0, high=0.5,

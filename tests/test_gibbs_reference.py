@@ -91,6 +91,34 @@ def test_with_coupling_the_sweeps_draw_the_joint_grid_posterior_of_two_angles():
     assert float((independent - exact).abs().max()) > 0.05
 
 
+@pytest.mark.slow
+def test_the_annealed_rebuild_draws_the_joint_grid_posterior_of_two_angles():
+    model = TorusRangeSensor(dim=2, coupling=0.3)
+    sim = model.simulate(3, 3, G().manual_seed(5))
+    gibbs = run(PathGibbsFilter(400, sweeps=1, n_grid=64, anneal_ticks=[3]), model, sim, 3)
+    # the chains were drawn afresh, by more than one step of the coupling, and only at tick 3
+    assert list(gibbs.anneal_stages) == [3] and gibbs.anneal_stages[3] > 1
+    p, pts = joint_grid_posterior(model, sim, 3, 256)
+    agree(gibbs.x, (p[..., None] * moments(pts)).sum(1))
+
+
+def test_the_annealed_rebuild_needs_whole_paths_and_the_models_coupling_hook():
+    with pytest.raises(ValueError, match="window"):
+        PathGibbsFilter(10, window=4, anneal_ticks=[1, 5])
+    model = TorusRangeSensor(dim=3, coupling=0.3)
+    assert PathGibbsFilter(10, anneal_ticks=[2]).supports(model) is None
+    assert model.with_coupling(0.5).coupling == pytest.approx(0.15)
+    assert all(d.numel() == 0 for d in PathGibbsFilter._dependents(model.with_coupling(0.0)))
+
+    class NoHook(TorusRangeSensor):
+        with_coupling = None
+    assert "with_coupling" in PathGibbsFilter(10, anneal_ticks=[2]).supports(NoHook(dim=3, coupling=0.3))
+    assert PathGibbsFilter(10).supports(NoHook(dim=3, coupling=0.3)) is None
+    fs = make_filters(["gibbs_reference"], filter={"reference_chains": 30, "reference_anneal": True,
+                                                   "ed_ticks": [1, 5]})
+    assert fs["gibbs_reference"].anneal_ticks == [1, 5]
+
+
 def test_the_reference_checks_its_hooks_and_finds_which_angles_a_move_couples():
     assert "gibbs_angles" in PathGibbsFilter(10).supports(CircleRangeSensor())
     f = PathGibbsFilter(10)

@@ -66,11 +66,13 @@ FILTERS.register("sir_product", lambda *, particles, filter, **_: ProductSIRFilt
 FILTERS.register("smc_reference", lambda *, filter, **_: TemperedSMCFilter(filter.reference_particles,
                                                                            filter.reference_moves))
 FILTERS.register("gibbs_reference", lambda *, filter, **_: PathGibbsFilter(
-    filter.reference_chains, filter.reference_sweeps, filter.reference_cells))
+    filter.reference_chains, filter.reference_sweeps, filter.reference_cells,
+    anneal_ticks=filter.ed_ticks if filter.reference_anneal else ()))
 # the same sampler with twice the chains and twice the sweeps: run beside gibbs_reference, it is the reference
 # that checks it (`filter.filters=[gibbs_reference_long,gibbs_reference]`)
 FILTERS.register("gibbs_reference_long", lambda *, filter, **_: PathGibbsFilter(
-    2 * filter.reference_chains, 2 * filter.reference_sweeps, filter.reference_cells))
+    2 * filter.reference_chains, 2 * filter.reference_sweeps, filter.reference_cells,
+    anneal_ticks=filter.ed_ticks if filter.reference_anneal else ()))
 FILTERS.register("enkf", lambda *, particles, **_: EnKFFilter(particles))
 FILTERS.register("abc_smc", lambda *, particles, filter, **_: ABCSMCFilter(
     particles, filter.abc_smc_keep, filter.abc_smc_moves, filter.abc_smc_min_accept, filter.abc_smc_stages))

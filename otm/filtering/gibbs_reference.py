@@ -18,6 +18,14 @@ along the path at the walk's velocity) to blocks of neighbouring angles. The Gib
 angle given the others; where the coupling locks neighbours together, the mirror moves flip them
 together, and the tempering keeps the modes' weights from resting on a few chains.
 
+Where the coupling freezes the sign patterns of neighbouring angles (each reading alone cannot tell
+theta from -theta), those moves do not carry chains between patterns, and the patterns' weights rest on
+the chains' ancestry. At the ``anneal_ticks`` the chains are therefore drawn afresh by annealing the
+coupling: exact draws of the paths with the angles uncoupled (one sweep of the model's
+``with_coupling(0)``), then the coupling raised by steps that keep ``ANNEAL_ESS`` of the chains' weight
+(the worst run's), the chains resampled and swept at each. While the coupling is weak, the Gibbs draws
+move chains between patterns freely; as it grows the weights shift by small steps.
+
 With independent angles one sweep draws the path posterior exactly, so the check against the product
 grid filter tests the grid, the likelihoods and the moves; with coupling, tests/test_gibbs_reference.py
 checks it against an exact joint grid filter of two angles, and `make scaling-filter` ("The reference")
@@ -41,6 +49,10 @@ from otm.manifolds.circle import TWO_PI, angle_diff, wrap_angle
 
 #: chains of one run moved together: bounds the (runs, chains x cells, angles) slices in memory
 CHUNK = 256
+#: the share of the chains' effective sample size each step of the annealed coupling keeps
+ANNEAL_ESS = 0.8
+#: at most this many steps of the annealed coupling (a guard; the steps are adaptive)
+ANNEAL_STAGES = 500
 
 
 class PathGibbsModel:
@@ -57,6 +69,11 @@ class PathGibbsModel:
 
     def angle_log_likelihoods(self, y: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         """log p(y_i | theta_i) of each angle's own reading: (K, n, d) for points (K, n, d), y (K, d)."""
+        raise NotImplementedError
+
+    # optional: the annealed rebuild (``anneal_ticks``)
+    def with_coupling(self, scale: float) -> "PathGibbsModel":
+        """The model with its coupling times ``scale`` in [0, 1]: at 0 no angle's move depends on another's."""
         raise NotImplementedError
 
     # optional: the mirror moves
@@ -83,14 +100,21 @@ class PathGibbsFilter(ParticleFilter):
     """The reference: ``particles`` chains per run over the paths, ``sweeps`` Gibbs sweeps over the angles
     at every measurement once its tempering reaches the reading, each angle's path drawn on ``n_grid``
     cells. The paths hold their last ``window`` + 1 states and, past that many ticks, the state before
-    them as a fixed anchor (memory and time per tick stay bounded in long runs)."""
+    them as a fixed anchor (memory and time per tick stay bounded in long runs). At the ticks
+    ``anneal_ticks`` (at most ``window``) the chains are drawn afresh by annealing the coupling."""
 
     name = "gibbs_reference"
-    state_keys = (*ParticleFilter.state_keys, "path", "inputs", "readings", "stages", "anchored")
+    state_keys = (*ParticleFilter.state_keys, "path", "inputs", "readings", "stages", "anchored", "tick",
+                  "anneal_stages")
 
-    def __init__(self, particles: int, sweeps: int = 1, n_grid: int = 128, window: int = 64):
+    def __init__(self, particles: int, sweeps: int = 1, n_grid: int = 128, window: int = 64,
+                 anneal_ticks=()):
         super().__init__(particles)
         self.sweeps, self.n_grid, self.window = int(sweeps), int(n_grid), int(window)
+        self.anneal_ticks = sorted({int(t) for t in anneal_ticks})
+        if self.anneal_ticks and self.anneal_ticks[-1] > self.window:
+            raise ValueError(f"the annealed rebuild draws whole paths: its ticks must be <= window ({self.window}), "
+                             f"got {self.anneal_ticks}")
         self.path: torch.Tensor | None = None
         self.inputs: list = []
         self.readings: list = []
@@ -100,6 +124,9 @@ class PathGibbsFilter(ParticleFilter):
             return ("the Gibbs path reference needs a state of angles with wrapped-normal process noise (std < 0.5) "
                     "and a reading per angle: the model's gibbs_angles, process_std, transition_mean and "
                     "angle_log_likelihoods (otm.filtering.gibbs_reference)")
+        if self.anneal_ticks and not callable(getattr(model, "with_coupling", None)):
+            return ("the annealed rebuild (anneal_ticks) needs the model's with_coupling(scale) "
+                    "(otm.filtering.gibbs_reference.PathGibbsModel)")
         return None
 
     def memory_needs(self, model, runs):
@@ -114,6 +141,7 @@ class PathGibbsFilter(ParticleFilter):
         super().start(model, sim, generator, prior_generator)
         self.path = self.x.double().unsqueeze(2)                                  # (K, M, 1, d)
         self.inputs, self.readings, self.stages, self.anchored = [], [], [], False
+        self.tick, self.anneal_stages = 0, {}
         g = self.n_grid
         self.cells = torch.arange(g, dtype=torch.float64) * (TWO_PI / g)
         kern = wrapped_normal_log(self.cells, model.process_std)
@@ -139,6 +167,7 @@ class PathGibbsFilter(ParticleFilter):
 
     def predict(self, u):
         super().predict(u)
+        self.tick += 1
         self.path = torch.cat([self.path, self.x.double().unsqueeze(2)], 2)
         self.inputs.append(u)
         self.readings.append(None)
@@ -171,7 +200,46 @@ class PathGibbsFilter(ParticleFilter):
         # the chains' weights at every stage, the grid's tables, and the mirror moves' path densities
         self.count("likelihoods", m * stages + self.n_grid * len(self.readings)
                    + m * self.sweeps * len(self.blocks) * len(self.readings))
+        if self.tick in self.anneal_ticks:
+            self._anneal()
         self.x = self.path[:, :, -1].to(torch.get_default_dtype())
+
+    def _anneal(self) -> None:
+        """The chains drawn afresh: exact path draws of the uncoupled angles, then the coupling raised to
+        the model's by adaptive steps (each keeps ``ANNEAL_ESS`` of every run's effective sample size), the
+        chains resampled systematically and moved (``sweeps`` sweeps, the mirror moves) at each."""
+        full, m = self.model, self.path.shape[1]
+
+        def log_density(scale):
+            self.model = full.with_coupling(scale)
+            return self._path_log_density(self.path)
+
+        def ess(logw):
+            w = torch.softmax(logw, -1)
+            return float((1.0 / (w * w).sum(-1)).min())
+
+        scale, stages = 0.0, 0
+        try:
+            self.model = full.with_coupling(0.0)
+            # uncoupled, each angle's path is independent of the others': one sweep draws them exactly
+            self._move(sweeps=1, window=self.window, mirror=False)
+            while scale < 1.0 and stages < ANNEAL_STAGES:
+                now = log_density(scale)
+                lo, hi = scale, 1.0
+                if ess(log_density(hi) - now) < ANNEAL_ESS * m:
+                    for _ in range(30):      # bisection for the largest step that keeps the share
+                        mid = 0.5 * (lo + hi)
+                        lo, hi = (mid, hi) if ess(log_density(mid) - now) >= ANNEAL_ESS * m else (lo, mid)
+                    hi = hi if lo == scale else lo
+                logw = log_density(hi) - now
+                self.path = take(self.path, resample_indices(logw, self.generator))
+                scale, stages = hi, stages + 1
+                self.model = full.with_coupling(scale)
+                self._move(sweeps=self.sweeps, window=self.window, mirror=True)
+                self.count("likelihoods", 32 * m * len(self.readings))
+        finally:
+            self.model = full
+        self.anneal_stages[self.tick] = stages
 
     def _move(self, sweeps: int, window: int, mirror: bool) -> None:
         """``sweeps`` Gibbs sweeps over the angles, each angle's last ``window`` + 1 states drawn, then (with
@@ -340,4 +408,5 @@ class PathGibbsFilter(ParticleFilter):
 
     @property
     def diagnostics(self):
-        return {"sweeps": self.sweeps, "n_grid": self.n_grid, "window": self.window, "stages": self.stages}
+        return {"sweeps": self.sweeps, "n_grid": self.n_grid, "window": self.window, "stages": self.stages,
+                "anneal_stages": self.anneal_stages}

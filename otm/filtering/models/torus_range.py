@@ -74,6 +74,11 @@ class TorusRangeSensor(RangeWalk, StateSpaceModel):
         return cls(dim=int(ms.dim), ell=float(ms.ell), noise_std=float(ms.noise_std),
                    process_std=float(ms.process_std), u_true=float(ms.u_true), coupling=float(ms.coupling))
 
+    def with_coupling(self, scale: float) -> "TorusRangeSensor":
+        """The same model with its coupling times ``scale`` (the path reference's annealed rebuild)."""
+        return TorusRangeSensor(dim=self.dim, ell=self.ell, noise_std=self.noise_std, process_std=self.process_std,
+                                u_true=self.u_true, coupling=self.coupling * float(scale))
+
     def drift(self, x: torch.Tensor) -> torch.Tensor:
         """The coupling's turn of every angle, coupling (sin(theta_{i+1} - theta_i) + sin(theta_{i-1} - theta_i))."""
         return self.coupling * (torch.sin(x.roll(-1, -1) - x) + torch.sin(x.roll(1, -1) - x))
