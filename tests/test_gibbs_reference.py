@@ -94,7 +94,7 @@ def test_with_coupling_the_sweeps_draw_the_joint_grid_posterior_of_two_angles():
 @pytest.mark.slow
 def test_the_annealed_rebuild_draws_the_joint_grid_posterior_of_two_angles():
     model = TorusRangeSensor(dim=2, coupling=0.3)
-    sim = model.simulate(3, 3, G().manual_seed(5))
+    sim = model.simulate(2, 3, G().manual_seed(5))
     gibbs = run(PathGibbsFilter(400, sweeps=1, n_grid=64, anneal_ticks=[3]), model, sim, 3)
     # the chains were drawn afresh, by more than one step of the coupling, and only at tick 3
     assert list(gibbs.anneal_stages) == [3] and gibbs.anneal_stages[3] > 1
