@@ -65,14 +65,23 @@ FILTERS.register("sir_product", lambda *, particles, filter, **_: ProductSIRFilt
 # the reference where no exact filter exists: its own (large) number of particles
 FILTERS.register("smc_reference", lambda *, filter, **_: TemperedSMCFilter(filter.reference_particles,
                                                                            filter.reference_moves))
-FILTERS.register("gibbs_reference", lambda *, filter, **_: PathGibbsFilter(
-    filter.reference_chains, filter.reference_sweeps, filter.reference_cells,
-    anneal_ticks=filter.ed_ticks if filter.reference_anneal else ()))
+
+
+def _path_gibbs(filter, scale: int) -> PathGibbsFilter:
+    """The Gibbs path reference with ``scale`` times the chains and sweeps; with filter.reference_anneal
+    rebuilt at the ticks it is scored at."""
+    ticks = filter.ed_ticks if filter.reference_anneal else ()
+    try:
+        return PathGibbsFilter(scale * filter.reference_chains, scale * filter.reference_sweeps,
+                               filter.reference_cells, anneal_ticks=ticks)
+    except ValueError as e:
+        raise ConfigError(f"filter.ed_ticks={list(ticks)!r} with filter.reference_anneal=true: {e}") from None
+
+
+FILTERS.register("gibbs_reference", lambda *, filter, **_: _path_gibbs(filter, 1))
 # the same sampler with twice the chains and twice the sweeps: run beside gibbs_reference, it is the reference
 # that checks it (`filter.filters=[gibbs_reference_long,gibbs_reference]`)
-FILTERS.register("gibbs_reference_long", lambda *, filter, **_: PathGibbsFilter(
-    2 * filter.reference_chains, 2 * filter.reference_sweeps, filter.reference_cells,
-    anneal_ticks=filter.ed_ticks if filter.reference_anneal else ()))
+FILTERS.register("gibbs_reference_long", lambda *, filter, **_: _path_gibbs(filter, 2))
 FILTERS.register("enkf", lambda *, particles, **_: EnKFFilter(particles))
 FILTERS.register("abc_smc", lambda *, particles, filter, **_: ABCSMCFilter(
     particles, filter.abc_smc_keep, filter.abc_smc_moves, filter.abc_smc_min_accept, filter.abc_smc_stages))
