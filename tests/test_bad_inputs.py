@@ -96,7 +96,13 @@ def test_bad_sample_file_is_a_sample_file_error(tmp_path, make, reason):
     assert name in str(e.value)
 
 
-@pytest.mark.parametrize("make, reason", BAD_FILES[:5], ids=[f.__name__.strip("_") for f, _ in BAD_FILES[:5]])
+# the CLI's handling is the same for every kind of bad file (the in-process test above covers each):
+# `make test-fast` runs the first through the CLI, `make test` all five
+CLI_BAD_FILES = [pytest.param(f, r, id=f.__name__.strip("_"), marks=() if i == 0 else pytest.mark.slow)
+                 for i, (f, r) in enumerate(BAD_FILES[:5])]
+
+
+@pytest.mark.parametrize("make, reason", CLI_BAD_FILES)
 def test_bad_sample_file_cli_one_line(workdir, make, reason):
     name = make(workdir)
     np.save(workdir / "q.npy", _angles(50, 1))
@@ -116,7 +122,8 @@ def test_zip_member_errors_are_caught(tmp_path):
 
 # ---- filter observations ----------------------------------------------------------------
 
-@pytest.mark.parametrize("y, reason", [("[nan]", "must be finite numbers"), ("[inf]", "must be finite numbers"),
+@pytest.mark.parametrize("y, reason", [("[nan]", "must be finite numbers"),
+                                       pytest.param("[inf]", "must be finite numbers", marks=pytest.mark.slow),
                                        ("[1e6]", "no state of the prior makes this reading likely")])
 def test_bad_observation_cli_one_line(workdir, y, reason):
     proc = run_otm(["filter", f"model.y={y}", *FILTER_TINY, f"hydra.run.dir={workdir / 'run'}"], workdir,

@@ -168,18 +168,20 @@ def test_dynamic_cfg_job(workdir):
     assert "localise: 0.2" in cfg and "manifold:" not in cfg   # the model's recipe; the model picks its manifold
 
 
+# one case per kind of check runs in `make test-fast` (a model's schema, Hydra's composition, the
+# filter settings); `make test` runs them all
 @pytest.mark.parametrize("args, key", [
     (["model=so3_static", "model.y=[1.0,0.0,0.0]"], "model.y"),
-    (["model.y=[1.0,2.0]"], "model.y"),
+    pytest.param(["model.y=[1.0,2.0]"], "model.y", marks=pytest.mark.slow),
     (["manifold=se2"], "manifold"),
-    (["model.noise_std=0"], "model.noise_std"),
-    (["data.n_train=10"], "optimizer.batch_size"),
-    (["model=s1_dynamic", "model.y=[1.0]"], "model.y"),
-    (["filter.stages=0"], "filter.stages"),
+    pytest.param(["model.noise_std=0"], "model.noise_std", marks=pytest.mark.slow),
+    pytest.param(["data.n_train=10"], "optimizer.batch_size", marks=pytest.mark.slow),
+    pytest.param(["model=s1_dynamic", "model.y=[1.0]"], "model.y", marks=pytest.mark.slow),
+    pytest.param(["filter.stages=0"], "filter.stages", marks=pytest.mark.slow),
     (["filter.localise=1.5"], "filter.localise"),
-    (["filter.stages=3", "filter.localise=0.5"], "filter.stages"),
-    (["model=s1_dynamic", "filter.localise=0"], "filter.localise"),
-    (["model=s1_dynamic", "filter.localise_side=0.7"], "filter.localise_side"),
+    pytest.param(["filter.stages=3", "filter.localise=0.5"], "filter.stages", marks=pytest.mark.slow),
+    pytest.param(["model=s1_dynamic", "filter.localise=0"], "filter.localise", marks=pytest.mark.slow),
+    pytest.param(["model=s1_dynamic", "filter.localise_side=0.7"], "filter.localise_side", marks=pytest.mark.slow),
 ])
 def test_bad_config_exits_2_with_one_line(workdir, args, key):
     proc = run_otm(["filter", *args], workdir, check=False)
