@@ -19,7 +19,7 @@ import math
 import shutil
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from protocol import EVALUATION_SEEDS, FILTER_LABELS, interval, pool, run_filter
@@ -82,6 +82,14 @@ CASES = {
     "torus16": coupled_torus(16, 0.3, [(250, ["ot", *CHEAP_TORUS]), (1000, ["ot", *CHEAP_TORUS]),
                                        (10_000, CHEAP_TORUS), (100_000, CHEAP_TORUS),
                                        (1_000_000, ["sir"], "sir"), (1_000_000, ["sir_reg"], "sir_reg")]),
+    # the OT filter at a fifth of its iterations (ahead of its full recipe on the T^16 case's seed), on two
+    # other seeds; regularised SIR stops at 10^5 (at 10^6 it took over 25 minutes a seed on two busy cores)
+    "torus16_more_seeds": replace(coupled_torus(16, 0.3, [
+        (1000, CHEAP_TORUS), (10_000, CHEAP_TORUS), (100_000, CHEAP_TORUS), (1_000_000, ["sir"], "sir")]),
+        seeds=EVALUATION_SEEDS[1:3], title="coupled T^16 (coupling 0.3), two more seeds"),
+    # regularised SIR at 10^6 and d = 32 takes about 20 s a tick a run here: 3 x 10^5 is its largest point
+    "torus32": coupled_torus(32, 0.3, [(1000, ["ot", *CHEAP_TORUS]), (10_000, CHEAP_TORUS), (100_000, CHEAP_TORUS),
+                                       (300_000, ["sir_reg"], "sir_reg"), (1_000_000, ["sir"], "sir")]),
 }
 
 
@@ -139,14 +147,37 @@ def best_within(curves: dict[str, list[dict]], names, seconds: float) -> tuple[s
     return min(cands, key=lambda kp: kp[1]["error"][0]) if cands else None
 
 
+def ahead_range(ot: list[dict], sirs: list[dict]) -> tuple[float, float] | None:
+    """The widest range of budgets (seconds a run) over which some OT run within the budget has its
+    interval below that of every SIR run within it, from OT's cheapest run to the costliest SIR run (past
+    that SIR was not measured): (from, to), or None where OT is below nowhere."""
+    if not ot or not sirs:
+        return None
+    last = max(p["seconds"] for p in sirs)
+    times = sorted({p["seconds"] for p in [*ot, *sirs] if min(q["seconds"] for q in ot) <= p["seconds"] <= last})
+
+    def wins(t: float) -> bool:
+        best = min((p["error"][2] for p in ot if p["seconds"] <= t), default=math.inf)
+        return best < min((p["error"][1] for p in sirs if p["seconds"] <= t), default=math.inf)
+
+    runs, start = [], None
+    for lo, hi in zip(times, times[1:]):
+        if wins(lo):
+            start = lo if start is None else start
+            runs.append((start, hi))
+        else:
+            start = None
+    return max(runs, key=lambda r: r[1] / r[0]) if runs else None
+
+
 def verdict(case: BudgetCase, curves: dict[str, list[dict]]) -> str:
-    """Who is ahead at the OT filter's budgets: at each OT point, the best baseline that ran in no more time."""
+    """Who is ahead at the OT filter's budgets: at each OT point, the best baseline that ran in no more time;
+    and the range of budgets over which OT's best run that fits lies below every SIR run that fits."""
     ot = sorted([(k, p) for k in ("ot", FIFTH) for p in curves.get(k, [])], key=lambda kp: kp[1]["seconds"])
     others = [k for k in curves if k not in ("ot", FIFTH)]
-    said, below = [], []
+    said = []
     for key, p in ot:
         best = best_within(curves, others, p["seconds"])
-        sir = best_within(curves, case.best_of, p["seconds"])
         if best is None:
             continue
         k, q = best
@@ -156,22 +187,22 @@ def verdict(case: BudgetCase, curves: dict[str, list[dict]]) -> str:
         said.append(f"{label(key)} at N = {p['particles']:,} ({p['seconds']:.3g} s a run): {case.error} RMSE {e[0]:.3g} "
                     f"[{e[1]:.3g}, {e[2]:.3g}]; the best baseline in as much time, {label(k)} at N = "
                     f"{q['particles']:,} ({q['seconds']:.3g} s), {f[0]:.3g} [{f[1]:.3g}, {f[2]:.3g}]: {how}.")
-        if sir is not None:
-            below.append((p["seconds"], e[2] < sir[1]["error"][1]))
     if not said:
         return "No OT run finished."
     # the torus acceptance: OT below the best SIR over a wall-time range of at least 3x
-    wins = [s for s, ok in below if ok]
-    span = max(wins) / min(wins) if wins else 0.0
     sirs = [p for k in case.best_of for p in curves.get(k, [])]
+    found = ahead_range([p for _, p in ot], sirs)
+    span = found[1] / found[0] if found else 0.0
+    where = f"from {found[0]:.3g} s to {found[1]:.3g} s a run" if found else ""
     best_ot = min((p for _, p in ot), key=lambda p: p["error"][0])
     match = [p for p in sirs if p["error"][0] <= best_ot["error"][0]]
     gap = (f" The best SIR ({', '.join(case.best_of)}) reaches OT's best error ({best_ot['error'][0]:.3g}) in "
            f"{min(p['seconds'] for p in match):.3g} s a run, against OT's {best_ot['seconds']:.3g} s."
            if match else " No SIR run reaches OT's best error.")
-    head = (f"**OT lies below the best SIR over a {span:.2g}x range of wall time.**" if span >= 3 else
-            f"OT's curve does not lie below the best SIR's over a 3x range of wall time "
-            f"({'nowhere' if not wins else f'a {span:.2g}x range'}).")
+    head = (f"**OT lies below the best SIR over a {span:.2g}x range of wall time** ({where}: within each budget, "
+            f"an OT run that fits has its interval below every {', '.join(case.best_of)} run that fits)." if span >= 3
+            else f"OT's curve does not lie below the best SIR's over a 3x range of wall time "
+                 f"({'nowhere' if not found else f'a {span:.2g}x range, {where}'}).")
     return head + gap + " " + " ".join(said)
 
 
@@ -220,6 +251,7 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=1, help="runs at once (1: timings on a quiet core)")
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--docs", type=Path, default=None)
+    ap.add_argument("--title", default="Accuracy per second: `make filter-budget`", help="the docs page's title")
     argv = sys.argv[1:]
     extra = argv[argv.index("--") + 1:] if "--" in argv else []
     a = ap.parse_args(argv[:argv.index("--")] if "--" in argv else argv)
@@ -266,8 +298,9 @@ def main() -> None:
                  "the floor, against its wall time and its model simulations (propagations and readings) per run, "
                  "one core each. The OT filter's budget is its particle count and its training iterations (a fifth "
                  "of the recipe's: `filter.iterations_first`, `optimizer.iterations`).")
-        write_docs_page(a.docs, "Accuracy per second: `make filter-budget`", intro,
-                        f"![Accuracy per second]({figure_path.name})\n\n{md}", "make filter-budget",
+        write_docs_page(a.docs, a.title, intro,
+                        f"![Accuracy per second]({figure_path.name})\n\n{md}",
+                        "make filter-budget" if a.cases == list(CASES) else f"{cmd} --docs {a.docs}",
                         time.perf_counter() - t0)
 
 

@@ -39,9 +39,19 @@ def test_points_pool_each_filter_and_keep_the_fifth_iterations_apart():
 
 def test_verdict_says_ot_ahead_only_over_the_range_where_its_interval_is_below_the_best_sir():
     ahead = {"n1_seed0": _run(1000, {"sir": (0.05, 1.0), "ot": (1.0, 0.25)}),
-             "n2_seed0": _run(10_000, {"sir": (0.5, 0.9), "ot": (10.0, 0.2)})}
+             "n2_seed0": _run(10_000, {"sir": (0.5, 0.9), "ot": (10.0, 0.2)}),
+             "n3_seed0": _run(100_000, {"sir": (20.0, 0.5)})}
     said = verdict(CASE, points(CASE, ahead))
-    assert said.startswith("**OT lies below the best SIR over a 10x range")
+    # from OT's cheapest run to the costliest SIR run: past 20 s no SIR was measured
+    assert said.startswith("**OT lies below the best SIR over a 20x range") and "from 1 s to 20 s" in said
+    # a SIR run that catches up ends the range; one OT run can hold a range alone
+    caught = {**ahead, "n3_seed0": _run(100_000, {"sir": (4.0, 0.22)}),
+              "n4_seed0": _run(10 ** 6, {"sir": (20.0, 0.21)})}
+    said = verdict(CASE, points(CASE, caught))
+    assert said.startswith("**OT lies below the best SIR over a 4x range") and "from 1 s to 4 s" in said
+    short = {"n1_seed0": _run(1000, {"sir": (0.05, 1.0), "ot": (1.0, 0.25)}),
+             "n2_seed0": _run(10_000, {"sir": (2.0, 0.24)})}
+    assert "a 2x range, from 1 s to 2 s" in verdict(CASE, points(CASE, short))
     behind = {"n1_seed0": _run(1000, {"sir": (0.05, 0.3), "ot": (1.0, 1.0)}),
               "n2_seed0": _run(10_000, {"sir": (0.5, 0.2), "ot": (10.0, 0.9)})}
     said = verdict(CASE, points(CASE, behind))
