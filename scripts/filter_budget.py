@@ -153,8 +153,8 @@ def ahead_range(ot: list[dict], sirs: list[dict]) -> tuple[float, float] | None:
     that SIR was not measured): (from, to), or None where OT is below nowhere."""
     if not ot or not sirs:
         return None
-    last = max(p["seconds"] for p in sirs)
-    times = sorted({p["seconds"] for p in [*ot, *sirs] if min(q["seconds"] for q in ot) <= p["seconds"] <= last})
+    first, last = min(p["seconds"] for p in ot), max(p["seconds"] for p in sirs)
+    times = sorted({p["seconds"] for p in [*ot, *sirs] if first <= p["seconds"] <= last})
 
     def wins(t: float) -> bool:
         best = min((p["error"][2] for p in ot if p["seconds"] <= t), default=math.inf)
