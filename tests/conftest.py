@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -32,6 +33,24 @@ def run_otm(args: list[str], cwd: Path, check: bool = True, timeout: float = 300
     return proc
 
 
+def run_otm_in_process(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
+    """`otm args` through the CLI's ``main`` in this process, from ``cwd``: the same composition, checks
+    and messages as a subprocess, without its seconds of start-up; for runs that stop at start-up."""
+    import contextlib
+    import io
+
+    from otm.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.chdir(cwd), contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            main(list(args))
+            code = 0
+        except SystemExit as e:
+            code = e.code if isinstance(e.code, int) else 1
+    return subprocess.CompletedProcess(["otm", *args], code, out.getvalue(), err.getvalue())
+
+
 def run_until_checkpoint_then_sigterm(args: list[str], run_dir: Path, cwd: Path) -> tuple[int, str]:
     """Start `otm args`, send SIGTERM once run_dir/checkpoint.pt exists; (exit code, stderr)."""
     import signal
@@ -54,6 +73,21 @@ def run_until_checkpoint_then_sigterm(args: list[str], run_dir: Path, cwd: Path)
 @pytest.fixture
 def workdir(tmp_path: Path) -> Path:
     return tmp_path
+
+
+@pytest.fixture(scope="session")
+def _finished_tiny_run(tmp_path_factory) -> Path:
+    base = tmp_path_factory.mktemp("finished_tiny_run")
+    run_otm(["train", *TINY, "hydra.run.dir=run"], base)
+    return base / "run"
+
+
+@pytest.fixture
+def finished_run(_finished_tiny_run: Path, workdir: Path) -> Path:
+    """workdir/run: a copy of one finished `otm train` run at TINY sizes (trained once per test worker)."""
+    run_dir = workdir / "run"
+    shutil.copytree(_finished_tiny_run, run_dir)
+    return run_dir
 
 
 @pytest.fixture(autouse=True)

@@ -1,6 +1,6 @@
 """The layout is the architecture: the import graph of otm/ has no circle and no arrow that runs up.
 
-Floors, from the ground up: checks, registry, stopping and settings (they import nothing above);
+Floors, from the ground up: checks, errors, registry, stopping and settings (they import nothing above);
 the library (manifolds, distributions, metrics, networks, transport, filtering, api, resources);
 the figures (plots), imported only by the commands and the scripts; the commands; the CLI.
 Every import counts, those inside functions too, and importing ``a.b.c`` also runs ``a.b``.
@@ -15,7 +15,7 @@ import pytest
 
 PKG = Path(__file__).resolve().parent.parent / "otm"
 
-GROUND = {"otm", "otm.checks", "otm.registry", "otm.stopping", "otm.settings"}
+GROUND = {"otm", "otm.checks", "otm.errors", "otm.registry", "otm.stopping", "otm.settings"}
 LIBRARY = ("otm.manifolds", "otm.distributions", "otm.metrics", "otm.networks", "otm.transport", "otm.filtering",
            "otm.api", "otm.resources")
 FLOORS = ("ground", "library", "plots", "commands", "cli")

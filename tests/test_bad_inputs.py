@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import TINY, run_otm
+from conftest import TINY, run_otm, run_otm_in_process
 from otm import fit_conditional, fit_transport, manifolds
 from otm.distributions import SampleFileError, load_samples
 from otm.filtering.models import CircleRangeSensor, LinearGaussian, PoseRangeSensor, RotationSensor
@@ -97,17 +97,22 @@ def test_bad_sample_file_is_a_sample_file_error(tmp_path, make, reason):
 
 
 # the CLI's handling is the same for every kind of bad file (the in-process test above covers each):
-# `make test-fast` runs the first through the CLI, `make test` all five
-CLI_BAD_FILES = [pytest.param(f, r, id=f.__name__.strip("_"), marks=() if i == 0 else pytest.mark.slow)
+# `make test-fast` runs the first through the CLI (a subprocess), `make test` the other four too, through
+# the CLI's main in this process
+CLI_BAD_FILES = [pytest.param(f, r, i > 0, id=f.__name__.strip("_"), marks=() if i == 0 else pytest.mark.slow)
                  for i, (f, r) in enumerate(BAD_FILES[:5])]
 
 
-@pytest.mark.parametrize("make, reason", CLI_BAD_FILES)
-def test_bad_sample_file_cli_one_line(workdir, make, reason):
+def _otm(args: list[str], cwd, in_process: bool):
+    return run_otm_in_process(args, cwd) if in_process else run_otm(args, cwd, check=False)
+
+
+@pytest.mark.parametrize("make, reason, in_process", CLI_BAD_FILES)
+def test_bad_sample_file_cli_one_line(workdir, make, reason, in_process):
     name = make(workdir)
     np.save(workdir / "q.npy", _angles(50, 1))
-    proc = run_otm(["train", "distribution=files", f"distribution.source.path={name}",
-                    "distribution.target.path=q.npy", *TINY, f"hydra.run.dir={workdir / 'run'}"], workdir, check=False)
+    proc = _otm(["train", "distribution=files", f"distribution.source.path={name}",
+                 "distribution.target.path=q.npy", *TINY, f"hydra.run.dir={workdir / 'run'}"], workdir, in_process)
     line = _one_error_line(proc)
     assert "distribution.source.path" in line and name in line and reason in line, line
 
@@ -122,12 +127,12 @@ def test_zip_member_errors_are_caught(tmp_path):
 
 # ---- filter observations ----------------------------------------------------------------
 
-@pytest.mark.parametrize("y, reason", [("[nan]", "must be finite numbers"),
-                                       pytest.param("[inf]", "must be finite numbers", marks=pytest.mark.slow),
-                                       ("[1e6]", "no state of the prior makes this reading likely")])
-def test_bad_observation_cli_one_line(workdir, y, reason):
-    proc = run_otm(["filter", f"model.y={y}", *FILTER_TINY, f"hydra.run.dir={workdir / 'run'}"], workdir,
-                   check=False)
+@pytest.mark.parametrize("y, reason, in_process", [
+    ("[nan]", "must be finite numbers", False),
+    pytest.param("[inf]", "must be finite numbers", True, marks=pytest.mark.slow),
+    ("[1e6]", "no state of the prior makes this reading likely", True)])
+def test_bad_observation_cli_one_line(workdir, y, reason, in_process):
+    proc = _otm(["filter", f"model.y={y}", *FILTER_TINY, f"hydra.run.dir={workdir / 'run'}"], workdir, in_process)
     line = _one_error_line(proc)
     assert "model.y=" in line and reason in line, line
     assert not (workdir / "run" / "checkpoint.pt").exists()  # refused before training

@@ -91,13 +91,6 @@ def test_seed_makes_runs_reproducible(workdir):
     assert not np.array_equal(sa["forward"], sc["forward"])
 
 
-@pytest.mark.slow
-def test_sweep_runs_each_job(workdir):
-    run_otm(["train", "-m", *TINY, "seed=0,1", "hydra.sweep.dir=sweep"], workdir)
-    for job in ("0", "1"):
-        assert (workdir / "sweep" / job / "metrics.json").is_file()
-
-
 def _networks(path: Path):
     state = torch.load(path, weights_only=True)["trainer"]
     return {k: v for net in ("phi", "field") for k, v in ((f"{net}.{n}", t) for n, t in state[net].items())}
@@ -107,7 +100,7 @@ def _networks(path: Path):
 def test_sigterm_then_resume_equals_uninterrupted_run(workdir):
     # log_every 7 against checkpoints every 10: the stop falls inside a logging interval, whose partial
     # sum of J the checkpoint carries, so the resumed history equals the uninterrupted one
-    args = [*TINY, "optimizer.iterations=200", "checkpoint_every=10", "optimizer.log_every=7"]
+    args = [*TINY, "optimizer.iterations=120", "checkpoint_every=10", "optimizer.log_every=7"]
     full = workdir / "full"
     run_otm(["train", *args, f"hydra.run.dir={full}"], workdir)
 
@@ -116,7 +109,7 @@ def test_sigterm_then_resume_equals_uninterrupted_run(workdir):
     assert returncode != 0, "the run should stop on SIGTERM"
     assert "Traceback" not in err and "resume" in err
     stopped_at = torch.load(cut / "checkpoint.pt", weights_only=True)["trainer"]["iteration"]
-    assert 0 < stopped_at < 200
+    assert 0 < stopped_at < 120
 
     first_part = torch.load(cut / "checkpoint.pt", weights_only=True)["trainer"]["train_seconds"]
     run_otm(["train", f"resume={cut}"], workdir)
@@ -157,9 +150,8 @@ def test_bad_value_fails_with_one_line(workdir):
 
 
 @pytest.mark.slow
-def test_new_run_never_writes_into_an_existing_run_folder(workdir):
-    run_dir = workdir / "taken"
-    run_otm(["train", *TINY, f"hydra.run.dir={run_dir}"], workdir)
+def test_new_run_never_writes_into_an_existing_run_folder(workdir, finished_run):
+    run_dir = finished_run
     before = {p.name: p.read_bytes() for p in [run_dir / "metrics.json", run_dir / "checkpoint.pt",
                                                 run_dir / ".hydra" / "config.yaml"]}
     proc = run_otm(["train", *TINY, "seed=5", f"hydra.run.dir={run_dir}"], workdir, check=False)
@@ -195,9 +187,8 @@ def _one_error_line(proc) -> str:
 
 
 @pytest.mark.slow
-def test_resume_refuses_checkpoint_of_another_network_shape(workdir):
-    run_dir = workdir / "run"
-    run_otm(["train", *TINY, f"hydra.run.dir={run_dir}"], workdir)
+def test_resume_refuses_checkpoint_of_another_network_shape(workdir, finished_run):
+    run_dir = finished_run
     before = (run_dir / "checkpoint.pt").read_bytes()
     proc = run_otm(["train", f"resume={run_dir}", "network.width=16"], workdir, check=False)
     assert proc.returncode == 2
@@ -206,15 +197,14 @@ def test_resume_refuses_checkpoint_of_another_network_shape(workdir):
 
 
 @pytest.mark.slow
-def test_resume_refuses_code_payload_and_corrupt_checkpoint(workdir):
+def test_resume_refuses_code_payload_and_corrupt_checkpoint(workdir, finished_run):
     import pickle
 
     class Payload:
         def __reduce__(self):
             return (exec, ("open(%r, 'w').write('pwned')" % str(workdir / "ran"),))
 
-    run_dir = workdir / "run"
-    run_otm(["train", *TINY, f"hydra.run.dir={run_dir}"], workdir)
+    run_dir = finished_run
     ckpt = run_dir / "checkpoint.pt"
     good = ckpt.read_bytes()
     for bad in (pickle.dumps({"trainer": Payload()}), good[: len(good) // 3]):

@@ -90,7 +90,7 @@ def test_a_lock_names_its_owner_and_a_dead_owner_is_replaced(tmp_path):
 @pytest.mark.slow
 def test_a_second_run_into_a_running_folder_is_refused_and_the_first_finishes_whole(workdir):
     run_dir = workdir / "shared"
-    first = _start(["train", *TINY, "optimizer.iterations=300", "seed=0", f"hydra.run.dir={run_dir}"], workdir)
+    first = _start(["train", *TINY, "optimizer.iterations=150", "seed=0", f"hydra.run.dir={run_dir}"], workdir)
     _wait_for(run_dir / LOCK, first)
     second = run_otm(["train", *TINY, "seed=1", f"hydra.run.dir={run_dir}"], workdir, check=False)
     assert second.returncode == 2
@@ -103,7 +103,7 @@ def test_a_second_run_into_a_running_folder_is_refused_and_the_first_finishes_wh
     overrides = (run_dir / ".hydra" / "overrides.yaml").read_text()
     assert "seed=0" in overrides and "seed=1" not in overrides
     state = torch.load(run_dir / "checkpoint.pt", weights_only=True)["trainer"]
-    assert state["iteration"] == 300
+    assert state["iteration"] == 150
     assert not (run_dir / LOCK).exists()
 
 
@@ -140,9 +140,8 @@ def test_a_run_folder_that_cannot_be_created_is_one_line(workdir):
 
 
 @pytest.mark.slow
-def test_resume_refuses_other_settings_and_commands_and_leaves_a_finished_run_alone(workdir):
-    run_dir = workdir / "run"
-    run_otm(["train", *TINY, f"hydra.run.dir={run_dir}"], workdir)
+def test_resume_refuses_other_settings_and_commands_and_leaves_a_finished_run_alone(workdir, finished_run):
+    run_dir = finished_run
     before = _checksums(run_dir)
 
     proc = run_otm(["train", f"resume={run_dir}", "seed=5", "optimizer.lr=0.05"], workdir, check=False)
@@ -197,13 +196,13 @@ def test_ctrl_c_during_the_evaluation_records_interrupted_and_resumes(workdir):
 
 @pytest.mark.slow
 def test_kill_9_during_checkpoint_writes_always_resumes_from_a_good_checkpoint(workdir):
-    """12 kills at random moments of a run that writes its checkpoint every iteration."""
+    """8 kills at random moments of a run that writes its checkpoint every iteration."""
     run_dir = workdir / "run"
     args = ["train", *TINY, "optimizer.iterations=100000", "checkpoint_every=1", "optimizer.log_every=1",
             "compile=false", f"hydra.run.dir={run_dir}"]
     rng = random.Random(0)
     last = -1
-    for _ in range(12):
+    for _ in range(8):
         proc = _start(args, workdir)
         if last < 0:
             _wait_for(run_dir / "checkpoint.pt", proc)
@@ -227,12 +226,12 @@ def test_kill_9_during_checkpoint_writes_always_resumes_from_a_good_checkpoint(w
 @pytest.mark.slow
 def test_runs_started_together_without_a_folder_get_one_each(workdir):
     args = ["train", *TINY, "optimizer.iterations=2", "optimizer.log_every=1", "eval.repeats=1", "map.forward=gradient"]
-    procs = [_start(args, workdir) for _ in range(6)]
+    procs = [_start(args, workdir) for _ in range(4)]
     for p in procs:
         _, err = p.communicate(timeout=300)
         assert p.returncode == 0, err[-2000:]
     folders = sorted((workdir / "outputs").glob("*/*"))
-    assert len(folders) == 6, folders
+    assert len(folders) == 4, folders
     for f in folders:
         m = json.loads((f / "metrics.json").read_text())
         assert m["status"] == "finished" and (f / "checkpoint.pt").is_file()

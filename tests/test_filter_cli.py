@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import run_otm
+from conftest import run_otm, run_otm_in_process
 from otm.filtering.conditional import ConditionalMap, joint_training_data
 from otm.filtering.models import LinearGaussian
 from otm.networks import Potential, VectorField
@@ -169,7 +169,8 @@ def test_dynamic_cfg_job(workdir):
 
 
 # one case per kind of check runs in `make test-fast` (a model's schema, Hydra's composition, the
-# filter settings); `make test` runs them all
+# filter settings); `make test` runs them all; in-process (the CLI's main): test_device.py sends a
+# filter start-up error through a subprocess
 @pytest.mark.parametrize("args, key", [
     (["model=so3_static", "model.y=[1.0,0.0,0.0]"], "model.y"),
     pytest.param(["model.y=[1.0,2.0]"], "model.y", marks=pytest.mark.slow),
@@ -184,7 +185,7 @@ def test_dynamic_cfg_job(workdir):
     pytest.param(["model=s1_dynamic", "filter.localise_side=0.7"], "filter.localise_side", marks=pytest.mark.slow),
 ])
 def test_bad_config_exits_2_with_one_line(workdir, args, key):
-    proc = run_otm(["filter", *args], workdir, check=False)
+    proc = run_otm_in_process(["filter", *args], workdir)
     assert proc.returncode == 2, proc.stderr
     lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("otm: error:")]
     assert len(lines) == 1 and key in lines[0], proc.stderr

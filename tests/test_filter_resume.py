@@ -19,10 +19,12 @@ def _loop(filters_fn, sim, model):
     return FilterLoop(model, sim, filters, gens, prior_seed=3, reference=reference, reference_ticks=[2, 5])
 
 
-# the circle's cases train the OT filter (~14 s each): the full suite runs them, the edit loop the torus
-@pytest.mark.parametrize("stop_at, case", [pytest.param(1, "circle", marks=pytest.mark.slow),
-                                           pytest.param(4, "circle", marks=pytest.mark.slow), (3, "coupled torus")])
-def test_a_loop_stopped_at_a_tick_resumes_to_the_same_numbers(stop_at, case):
+# the circle's case trains the OT filter (~20 s): the full suite runs it, the edit loop the torus
+@pytest.mark.parametrize("stops, case", [pytest.param((1, 4), "circle", marks=pytest.mark.slow),
+                                         ((3,), "coupled torus")])
+def test_a_loop_stopped_at_a_tick_resumes_to_the_same_numbers(stops, case):
+    """Stopped at each tick of ``stops`` in turn, each time resumed from the state the stop left: the
+    same numbers as the loop that never stopped (a first update, and a later warm-started one)."""
     # every filter that keeps state between ticks: weights (sir, sir_reg), per-angle weights (sir_product),
     # tempering and proposal scales (smc_reference), the paths (gibbs_reference), the localised prior's draws (abc)
     if case == "circle":
@@ -40,22 +42,26 @@ def test_a_loop_stopped_at_a_tick_resumes_to_the_same_numbers(stop_at, case):
 
     full = _loop(filters, sim, model).run()
 
-    stopper = _loop(filters, sim, model)
-    sir = stopper.filters["sir"]
-    update = sir.update
+    state = None
+    for stop_at in stops:
+        stopper = _loop(filters, sim, model)
+        if state is not None:
+            stopper.load_state_dict(state)
+        sir = stopper.filters["sir"]
 
-    def update_then_stop(y):   # a signal arrives while the SIR updates at tick stop_at
-        update(y)
-        if stopper.tick == stop_at - 1:
-            stopping.request()
+        def update_then_stop(y, update=sir.update, stopper=stopper, stop_at=stop_at):
+            update(y)   # a signal arrives while the SIR updates at tick stop_at
+            if stopper.tick == stop_at - 1:
+                stopping.request()
 
-    sir.update = update_then_stop
-    with stopping.stop_on_signals(), pytest.raises(LoopInterrupted) as e:
-        stopper.run()
-    assert e.value.done == stop_at          # the tick had finished: the state after it
+        sir.update = update_then_stop
+        with stopping.stop_on_signals(), pytest.raises(LoopInterrupted) as e:
+            stopper.run()
+        assert e.value.done == stop_at          # the tick had finished: the state after it
+        state = e.value.state
     resumed = _loop(filters, sim, model)
-    resumed.load_state_dict(e.value.state)
-    assert resumed.tick == stop_at
+    resumed.load_state_dict(state)
+    assert resumed.tick == stops[-1]
     out = resumed.run()
     for k in names:
         assert torch.equal(out.estimates[k], full.estimates[k]), k

@@ -1,4 +1,4 @@
-"""otm as a user installs it: `pip install <clone>` and a built wheel (non-editable), run from another folder.
+"""otm as a user installs it: `pip install <clone>` (non-editable), run from another folder, and its wheel.
 
 Each install goes into a folder of its own (`pip install --target`, no dependencies: this
 environment's torch, Hydra and the rest serve it), so the test sees what a non-editable install
@@ -9,9 +9,9 @@ runs it, `make test-fast` skips it.
 from __future__ import annotations
 
 import os
-import re
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 
 import pytest
@@ -31,11 +31,17 @@ def _run(cmd: list[str], cwd: Path, env: dict | None = None, timeout: float = 90
     return proc
 
 
-def _readme_api_block() -> str:
-    text = (ROOT / "README.md").read_text()
-    section = text.split("\n## Python API\n", 1)[1].split("\n## ", 1)[0]
-    (code,) = re.findall(r"```python\n(.*?)```", section, flags=re.S)
-    return code
+#: the Python API from the installed copy, at a few iterations (tests/test_api.py runs the README's block)
+API_SMOKE = """
+import numpy as np
+from otm import fit_transport, manifolds
+rng = np.random.default_rng(0)
+P, Q = rng.uniform(0.0, 1.0, 300), rng.uniform(2.0, 3.0, 300)
+m = fit_transport(manifolds.Circle(), P, Q, iterations=5, seed=0)
+moved = m.forward(P[:50])
+assert isinstance(moved, np.ndarray) and moved.shape == (50,) and np.isfinite(moved).all()
+print("api ok")
+"""
 
 
 def _check_installed(target: Path, elsewhere: Path, full: bool = True) -> None:
@@ -54,15 +60,15 @@ def _check_installed(target: Path, elsewhere: Path, full: bool = True) -> None:
     assert "inner_steps: 10" in _run([*otm, "train", "--cfg", "job"], elsewhere, env).stdout
     _run([*otm, "train", *TINY_TRAIN, "hydra.run.dir=t"], elsewhere, env)
     assert '"status": "finished"' in (elsewhere / "t" / "metrics.json").read_text()
-    (elsewhere / "api.py").write_text(_readme_api_block())
-    _run([py, "api.py"], elsewhere, env)
+    (elsewhere / "api.py").write_text(API_SMOKE)
+    assert "api ok" in _run([py, "api.py"], elsewhere, env).stdout
 
 
 def _pip(*args: str, cwd: Path) -> None:
     _run([sys.executable, "-m", "pip", "-q", *args], cwd)
 
 
-def test_pip_install_of_the_clone_and_of_a_wheel_run_from_elsewhere(tmp_path):
+def test_pip_install_of_the_clone_runs_from_elsewhere_and_its_wheel_holds_the_same_files(tmp_path):
     clone = tmp_path / "clone"
     _run(["git", "clone", "-q", str(ROOT), str(clone)], tmp_path)   # what is committed, as a user gets it
     target = tmp_path / "site"
@@ -71,12 +77,14 @@ def test_pip_install_of_the_clone_and_of_a_wheel_run_from_elsewhere(tmp_path):
     elsewhere.mkdir()
     _check_installed(target, elsewhere)
 
+    # a wheel built from the clone (what an index would serve) carries the files the install above ran,
+    # the shipped configs among them
     wheels = tmp_path / "wheels"
     _pip("wheel", "--no-deps", "--no-build-isolation", "-w", str(wheels), str(clone), cwd=tmp_path)
     (wheel,) = wheels.glob("otm-*.whl")
-    target = tmp_path / "site_wheel"
-    _pip("install", "--no-deps", "--target", str(target), str(wheel), cwd=tmp_path)
-    elsewhere = tmp_path / "elsewhere_wheel"
-    elsewhere.mkdir()
-    # the wheel holds the same files: its configs must travel (the full round ran on the clone's install)
-    _check_installed(target, elsewhere, full=False)
+    with zipfile.ZipFile(wheel) as z:
+        in_wheel = {n for n in z.namelist() if n.startswith("otm/")}
+    installed = {p.relative_to(target).as_posix() for p in (target / "otm").rglob("*")
+                 if p.is_file() and "__pycache__" not in p.parts}
+    assert in_wheel == installed
+    assert any(n.startswith("otm/conf/") and n.endswith(".yaml") for n in in_wheel)

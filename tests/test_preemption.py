@@ -15,7 +15,10 @@ from omegaconf import OmegaConf
 from conftest import TINY, otm_cmd, run_otm, run_until_checkpoint_then_sigterm
 from otm.commands.rundir import RunDir
 
-ARGS = ["train", *TINY, "optimizer.iterations=400", "checkpoint_every=10", "optimizer.log_every=10"]
+#: 150 iterations (about 4 s here): the signal, sent once the first checkpoint (iteration 10) is on disk,
+#: lands well before the run ends
+ITERATIONS = 150
+ARGS = ["train", *TINY, f"optimizer.iterations={ITERATIONS}", "checkpoint_every=10", "optimizer.log_every=10"]
 
 pytestmark = pytest.mark.slow  # end-to-end runs (subprocesses); `make test-fast` skips them
 
@@ -34,19 +37,20 @@ def test_sigterm_then_the_same_command_resumes(workdir):
     assert code == 128 + signal.SIGTERM, err[-2000:]
     assert "Traceback" not in err and "checkpoint saved" in err
     stopped = _iteration(run_dir)
-    assert 0 < stopped < 400
+    assert 0 < stopped < ITERATIONS
     status = json.loads((run_dir / "metrics.json").read_text())
     assert status["status"] == "interrupted" and status["iteration"] == stopped and status["signal"] == 15
-    assert "optimizer.iterations=400" in status["overrides"]
+    assert f"optimizer.iterations={ITERATIONS}" in status["overrides"]
 
     proc = run_otm([*ARGS, f"hydra.run.dir={run_dir}"], workdir)
     assert [ln for ln in proc.stderr.splitlines() if "resuming" in ln] == [
         f"otm: resuming the interrupted run in {run_dir} (checkpoint.pt, same overrides)"]
     assert f"resumed from {run_dir / 'checkpoint.pt'} at iteration {stopped}" in proc.stdout
     metrics = json.loads((run_dir / "metrics.json").read_text())
-    assert metrics["status"] == "finished" and metrics["iterations"] == 400 and _iteration(run_dir) == 400
+    assert metrics["status"] == "finished" and metrics["iterations"] == _iteration(run_dir) == ITERATIONS
     history = json.loads((run_dir / "history.json").read_text())
-    assert history["iteration"] == list(range(10, 401, 10))  # the resumed run continued the first one's log
+    # the resumed run continued the first one's log
+    assert history["iteration"] == list(range(10, ITERATIONS + 1, 10))
 
     # finished now: the same command is refused and changes nothing
     before = (run_dir / "metrics.json").read_bytes()
@@ -73,7 +77,7 @@ def test_other_overrides_are_refused_and_a_hard_killed_run_resumes(workdir):
     proc = run_otm([*ARGS, f"hydra.run.dir={run_dir}"], workdir)
     assert "otm: resuming the interrupted run" in proc.stderr
     assert f"at iteration {stopped}" in proc.stdout
-    assert json.loads((run_dir / "metrics.json").read_text())["iterations"] == 400
+    assert json.loads((run_dir / "metrics.json").read_text())["iterations"] == ITERATIONS
 
 
 def test_sweep_job_interrupted_then_the_same_sweep_resumes_it(workdir):
@@ -98,7 +102,7 @@ def test_sweep_job_interrupted_then_the_same_sweep_resumes_it(workdir):
     assert f"at iteration {stopped}" in proc.stdout
     rows = (workdir / "sweep" / "summary.csv").read_text().splitlines()
     assert [r.split(",")[:2] for r in rows[1:]] == [["0", "ok"], ["1", "ok"]]
-    assert all(json.loads((workdir / "sweep" / j / "metrics.json").read_text())["iterations"] == 400
+    assert all(json.loads((workdir / "sweep" / j / "metrics.json").read_text())["iterations"] == ITERATIONS
                for j in ("0", "1"))
 
 

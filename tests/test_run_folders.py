@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import TINY, otm_cmd, run_otm
+from conftest import TINY, otm_cmd, run_otm, run_otm_in_process
 
 pytestmark = pytest.mark.slow  # CLI runs (subprocesses); `make test-fast` skips them
 
@@ -130,17 +130,18 @@ def test_sigint_during_a_filter_run_resumes_at_the_tick_with_the_numbers_of_an_u
     assert all(np.array_equal(za[k], zb[k]) for k in za.files)
 
 
-@pytest.mark.parametrize("text, words", [
-    ("kind: circle_range\nname: [unclosed\n", ("bad.yaml: line 3, column 1", "not valid YAML")),
-    ("defaults:\n\t- circle_range_schema\nname: x\n", ("bad.yaml: line 2, column 1", "'\\t'")),
+# the first through a subprocess, the others through the CLI's main in this process
+@pytest.mark.parametrize("text, words, in_process", [
+    ("kind: circle_range\nname: [unclosed\n", ("bad.yaml: line 3, column 1", "not valid YAML"), False),
+    ("defaults:\n\t- circle_range_schema\nname: x\n", ("bad.yaml: line 2, column 1", "'\\t'"), True),
     ("defaults:\n  - circle_range_schema\n  - _self_\nmodel:\n  kind: circle_range\n",
-     ("Key 'model' not in 'CircleRangeSettings'", "drop its `model:` level")),
+     ("Key 'model' not in 'CircleRangeSettings'", "drop its `model:` level"), True),
 ])
-def test_a_malformed_config_file_is_one_line(workdir, text, words):
+def test_a_malformed_config_file_is_one_line(workdir, text, words, in_process):
     (workdir / "conf" / "model").mkdir(parents=True)
     (workdir / "conf" / "model" / "bad.yaml").write_text(text)
-    line = _one_error_line(run_otm(["filter", "--config-dir", "conf", "model=bad", "hydra.run.dir=run"], workdir,
-                                   check=False))
+    args = ["filter", "--config-dir", "conf", "model=bad", "hydra.run.dir=run"]
+    line = _one_error_line(run_otm_in_process(args, workdir) if in_process else run_otm(args, workdir, check=False))
     assert all(w in line for w in words), line
     assert not (workdir / "run").exists()
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import TINY, run_otm
+from conftest import TINY, run_otm, run_otm_in_process
 from otm.distributions import SampleFileError, load_samples
 from otm.manifolds import SE2, SO3, Circle
 from otm.manifolds.so3 import random_rotations
@@ -72,8 +72,9 @@ def test_files_set_rows_aside_from_training(tmp_path):
 def test_bad_csv_row_is_refused_with_file_and_row(workdir, content, row, reason):
     (workdir / "bad.csv").write_text(content)
     np.save(workdir / "q.npy", _angles(50, 2))
-    proc = run_otm(["train", "distribution=files", "distribution.source.path=bad.csv",
-                    "distribution.target.path=q.npy", *TINY, f"hydra.run.dir={workdir / 'run'}"], workdir, check=False)
+    # through the CLI's main in this process (test_bad_inputs.py sends a bad file through a subprocess)
+    proc = run_otm_in_process(["train", "distribution=files", "distribution.source.path=bad.csv",
+                               "distribution.target.path=q.npy", *TINY, f"hydra.run.dir={workdir / 'run'}"], workdir)
     assert proc.returncode == 2
     lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("otm: error:")]
     assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr[-2000:]

@@ -10,6 +10,7 @@ import sys
 import pytest
 import torch
 
+from conftest import run_otm_in_process
 from otm.filtering import make_filters, run_filters
 from otm.filtering.reference_posteriors import grid_posterior_s1
 from otm.filtering.grid import ProductGridFilter
@@ -109,13 +110,12 @@ def test_otm_filter_runs_the_torus_model_and_writes_the_reference_metrics(tmp_pa
     assert set(s["ed_over_floor"]["ot"]) == {"1", "5"}                  # tick 9 is past the 5 steps
     assert all(v > 0 for v in s["ed_floor"]["sir"].values())
     assert len(s["diagnostics"]["sir"]["ess"]) == 5
-    # a bad dimension is refused at start-up, naming the key
-    bad = subprocess.run([sys.executable, "-m", "otm", "filter", "model=torus_dynamic", "model.dim=0",
-                          f"hydra.run.dir={tmp_path / 'bad'}"], capture_output=True, text=True, timeout=120)
-    assert bad.returncode != 0 and "model.dim=0" in bad.stderr
-    grid = subprocess.run([sys.executable, "-m", "otm", "filter", "model=torus_dynamic", "model.exact.n_grid=1",
-                           f"hydra.run.dir={tmp_path / 'bad2'}"], capture_output=True, text=True, timeout=120)
-    assert grid.returncode != 0 and "model.exact.n_grid=1: must be >= 2" in grid.stderr
+    # a bad dimension is refused at start-up, naming the key (through the CLI's main, in this process)
+    bad = run_otm_in_process(["filter", "model=torus_dynamic", "model.dim=0", "hydra.run.dir=bad"], tmp_path)
+    assert bad.returncode == 2 and "model.dim=0" in bad.stderr
+    grid = run_otm_in_process(["filter", "model=torus_dynamic", "model.exact.n_grid=1", "hydra.run.dir=bad2"],
+                              tmp_path)
+    assert grid.returncode == 2 and "model.exact.n_grid=1: must be >= 2" in grid.stderr
     assert not math.isnan(s["mse_time_avg"]["exact"])
     # coupled angles: the recipe's reference is the path-Gibbs SMC (no product filter is exact), as the user runs it
     coupled = tmp_path / "coupled"

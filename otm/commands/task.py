@@ -41,8 +41,8 @@ def say(level: int, msg: str, exc_info=None) -> None:
 
 
 def _is_usage(error: Exception) -> bool:
+    from otm.errors import CheckpointError
     from otm.settings import ConfigError
-    from otm.transport.checkpoint import CheckpointError
 
     return isinstance(error, (ConfigError, CheckpointError, Refused, RunDirError))
 
@@ -57,8 +57,8 @@ def make_task(command: str, settings_cls: type, prepare: Callable, execute: Call
         from hydra.core.hydra_config import HydraConfig
         from hydra.types import RunMode
 
+        from otm.errors import NumericalFault
         from otm.settings import from_config
-        from otm.transport.trainer import NumericalFault
 
         hc = HydraConfig.get()
         run = RunDir(hc.runtime.output_dir)

@@ -9,9 +9,7 @@ from pathlib import Path
 
 import torch
 
-
-class CheckpointError(RuntimeError):
-    """A checkpoint that cannot be used; the message says why."""
+from otm.errors import CheckpointError
 
 
 def save_checkpoint(path: Path, state: dict) -> None:

@@ -29,7 +29,6 @@ import math
 import time
 
 import numpy as np
-import ot
 import torch
 from torch import nn
 
@@ -65,6 +64,8 @@ def weighted_dual(manifold: Manifold, sources: torch.Tensor, atoms: torch.Tensor
                   masses: torch.Tensor) -> tuple[torch.Tensor, np.ndarray]:
     """(psi, cost): the target-side dual of the exact OT problem from the uniform measure on ``sources``
     to ``masses`` on ``atoms`` (POT's LP), and the float64 cost matrix it was solved on."""
+    import ot  # POT, imported where it is used: it costs a second of start-up (scipy.stats)
+
     cost = np.empty((sources.shape[0], atoms.shape[0]))
     for b in _row_blocks(sources.shape[0], atoms.shape[0]):
         cost[b] = 0.5 * manifold.pairwise_sq_dist(sources[b].double(), atoms.double()).cpu().numpy()

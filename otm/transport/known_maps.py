@@ -29,7 +29,6 @@ from typing import Callable
 
 import numpy as np
 import torch
-from scipy.optimize import brentq
 from scipy.special import ndtr
 
 from otm.manifolds import SE2, Circle, Euclidean, Manifold, Torus
@@ -184,6 +183,8 @@ class CircleQuantileProblem(KnownMapProblem):
     """
 
     def __init__(self, name: str, source: WrappedMixture, target: WrappedMixture, grid: int = 1 << 20):
+        from scipy.optimize import brentq  # imported where it is used: scipy.optimize costs 0.4 s of start-up
+
         self.name, self.manifold = name, Circle()
         self.source, self.target = source, target
         self._g_inv = _Quantile(target, grid)

@@ -14,6 +14,7 @@ import torch
 from tqdm.auto import tqdm
 
 from otm import stopping
+from otm.errors import NumericalFault
 from otm.manifolds import Manifold
 from otm.settings import OptimizerSettings
 from otm.transport.checkpoint import save_checkpoint
@@ -21,14 +22,6 @@ from otm.transport.compiled import compiled_steps, phi_step, u_step
 from otm.transport.objective import lipschitz_excess
 
 log = logging.getLogger(__name__)
-
-
-class NumericalFault(Exception):
-    """The objective or a gradient became NaN/Inf."""
-
-    def __init__(self, iteration: int):
-        super().__init__(f"non-finite objective or gradient at iteration {iteration}")
-        self.iteration = iteration
 
 
 class _Average:
