@@ -59,7 +59,7 @@ likelihood-free: $(STAMP)  ## docs/likelihood-free*.md: SE(2) landmarks, the cou
 	$(BIN)/python scripts/filter_benchmark.py torus_lf --docs docs/likelihood-free-torus.md $(ARGS)
 	$(BIN)/python scripts/filter_benchmark.py marker --docs docs/likelihood-free-so3.md $(ARGS)
 
-filter-budget: $(STAMP)  ## docs/filter-budget.md: accuracy per second, every filter at several budgets (S1; the coupled T^4, T^8 at two couplings, T^16 on four seeds and T^32; ~3 h)
+filter-budget: $(STAMP)  ## docs/filter-budget.md: accuracy per second, every filter at several budgets (S1; the coupled T^4, T^8, T^16 and T^32 at two couplings, T^16 on three seeds; ~4 h)
 	$(BIN)/python scripts/filter_budget.py --docs docs/filter-budget.md $(ARGS)
 
 update-cost: $(STAMP)  ## docs/update-cost.md: the OT filter's cost per update (S1 dynamic, SE(2) localization), before and after the amortised recipes (~8 min)

@@ -78,7 +78,6 @@ CASES = {
         iterations=(1000, 100), best_of=("sir", "sir_reg", "sir_always")),
     "torus4": coupled_torus(4, 0.3, TORUS_POINTS),
     "torus8": coupled_torus(8, 0.3, TORUS_POINTS),
-    "torus8_weak": coupled_torus(8, 0.1, TORUS_POINTS),
     "torus16": coupled_torus(16, 0.3, [(250, ["ot", *CHEAP_TORUS]), (1000, ["ot", *CHEAP_TORUS]),
                                        (10_000, CHEAP_TORUS), (100_000, CHEAP_TORUS),
                                        (1_000_000, ["sir"], "sir"), (1_000_000, ["sir_reg"], "sir_reg")]),
@@ -91,6 +90,16 @@ CASES = {
     "torus32": coupled_torus(32, 0.3, [(1000, ["ot", *CHEAP_TORUS]), (10_000, CHEAP_TORUS), (100_000, CHEAP_TORUS),
                                        (300_000, ["sir_reg"], "sir_reg"), (1_000_000, ["sir"], "sir")]),
 }
+
+
+def weak_points(dim: int) -> list[tuple]:
+    """The budgets at the second coupling strength: OT at N = 1000 (and its fifth), the baselines to 10^5,
+    SIR at 10^6, and regularised SIR at 10^6 where it costs under half a minute a run (d <= 8)."""
+    return [(1000, ["ot", *CHEAP_TORUS]), (10_000, CHEAP_TORUS), (100_000, CHEAP_TORUS), (1_000_000, ["sir"], "sir"),
+            *([(1_000_000, ["sir_reg"], "sir_reg")] if dim <= 8 else [])]
+
+
+CASES.update({f"torus{dim}_weak": coupled_torus(dim, 0.1, weak_points(dim)) for dim in (4, 8, 16, 32)})
 
 
 def runs_of(case: BudgetCase) -> list[tuple[str, list[str]]]:
