@@ -127,7 +127,8 @@ column is empty: there a C^2-small potential is c-concave (McCann 2001), and the
 Cyclical monotonicity: sum_i c(x_i, T*(x_i)) <= sum_i c(x_i, T*(x_sigma(i))) on 20,000 random cycles each of 2, 3
 and 5 source points and 20,000 pairs (x, exp_x(r v)) at each r in 0.01, 0.1, 0.3 (a violation: a gain above
 1e-9 of the cycle's cost). The check fails where it should: a potential scaled up past Hess = I, or a quantile map
-with the wrong shift (tests/test_known_maps.py). Var(Q) = E d(Y, Y')^2 / 2 on 2^21 independent pairs."""
+with the wrong shift (tests/test_known_maps.py). Var(Q) = E d(Y, Y')^2 / 2: on S1 by quadrature of its density,
+elsewhere on 2^21 independent pairs."""
 
 
 def _fmt(v, digits):

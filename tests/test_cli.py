@@ -70,22 +70,12 @@ def test_train_writes_every_output(workdir, manifold):
 
 
 @pytest.mark.slow
-def test_default_run_dir_is_timestamped(workdir):
-    run_otm(["train", *TINY], workdir)
-    dirs = list((workdir / "outputs").glob("*/*"))
-    assert len(dirs) == 1
-    day, clock = dirs[0].parent.name, dirs[0].name
-    time.strptime(f"{day} {clock}", "%Y-%m-%d %H-%M-%S")
-    assert (dirs[0] / "metrics.json").is_file()
-    assert not list(dirs[0].glob("*.png"))  # TINY sets figures=false
-
-
-@pytest.mark.slow
-def test_seed_makes_runs_reproducible(workdir):
-    # seeds 3 and 4 as one sweep (one process), seed 3 again alone: the same numbers, whatever ran before it
-    run_otm(["train", "-m", *TINY, "seed=3,4", "hydra.sweep.dir=sweep"], workdir)
-    a, c, b = workdir / "sweep" / "0", workdir / "sweep" / "1", workdir / "b"
-    run_otm(["train", *TINY, "seed=3", f"hydra.run.dir={b}"], workdir)
+def test_seed_makes_runs_reproducible(workdir, finished_run):
+    # seeds 1 and 0 as one sweep (one process), seed 0 (the default) alone: the same numbers, whatever ran
+    # before it in the sweep
+    run_otm(["train", "-m", *TINY, "seed=1,0", "hydra.sweep.dir=sweep"], workdir)
+    c, a, b = workdir / "sweep" / "0", workdir / "sweep" / "1", finished_run
+    assert json.loads((a / "metrics.json").read_text())["seed"] == 0
     sa, sb, sc = (np.load(d / "samples.npz") for d in (a, b, c))
     np.testing.assert_array_equal(sa["forward"], sb["forward"])
     assert not np.array_equal(sa["forward"], sc["forward"])

@@ -9,6 +9,7 @@ import json
 import multiprocessing
 import os
 import random
+import re
 import signal
 import subprocess
 import sys
@@ -178,9 +179,9 @@ def test_a_filter_run_is_not_resumed_by_train(workdir):
 @pytest.mark.slow
 def test_ctrl_c_during_the_evaluation_records_interrupted_and_resumes(workdir):
     """checkpoint_every=0: the checkpoint appears at the end of training, then the exact LP (SO(3),
-    n_exact 2500) takes seconds: SIGINT lands in the evaluation."""
+    n_exact 1500) takes a second or more: SIGINT, 0.3 s later, lands in the evaluation."""
     run_dir = workdir / "run"
-    args = ["train", "manifold=so3", *TINY, "eval.n_exact=2500", "checkpoint_every=0", f"hydra.run.dir={run_dir}"]
+    args = ["train", "manifold=so3", *TINY, "eval.n_exact=1500", "checkpoint_every=0", f"hydra.run.dir={run_dir}"]
     proc = _start(args, workdir)
     _wait_for(run_dir / "checkpoint.pt", proc)
     time.sleep(0.3)
@@ -225,6 +226,7 @@ def test_kill_9_during_checkpoint_writes_always_resumes_from_a_good_checkpoint(w
 
 @pytest.mark.slow
 def test_runs_started_together_without_a_folder_get_one_each(workdir):
+    """Runs without hydra.run.dir, started at once: each gets its own timestamped folder."""
     args = ["train", *TINY, "optimizer.iterations=2", "optimizer.log_every=1", "eval.repeats=1", "map.forward=gradient"]
     procs = [_start(args, workdir) for _ in range(4)]
     for p in procs:
@@ -235,3 +237,7 @@ def test_runs_started_together_without_a_folder_get_one_each(workdir):
     for f in folders:
         m = json.loads((f / "metrics.json").read_text())
         assert m["status"] == "finished" and (f / "checkpoint.pt").is_file()
+        # outputs/<day>/<clock>, with -<k> after the clock where runs started in the same second
+        time.strptime(f"{f.parent.name} {f.name[:8]}", "%Y-%m-%d %H-%M-%S")
+        assert re.fullmatch(r"(-\d+)?", f.name[8:]), f.name
+        assert not list(f.glob("*.png"))  # TINY sets figures=false

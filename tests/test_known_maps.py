@@ -91,6 +91,16 @@ def test_quantile_cost_matches_monte_carlo(circle_problems):
     assert mc == pytest.approx(pr.exact_cost(), rel=3e-3)
 
 
+def test_circle_variances_by_quadrature_match_closed_forms_and_monte_carlo(circle_problems):
+    uniform = CircleQuantileProblem("u", W((), (), (), uniform=1.0), W((1.0,), (0.01,)), grid=1 << 12)
+    assert uniform.source_variance() == pytest.approx(math.pi ** 2 / 6, rel=1e-9)   # E d^2 / 2 of uniform pairs
+    assert uniform.target_variance() == pytest.approx(1e-4, rel=1e-5)              # narrow: the line's s^2
+    for pr in circle_problems.values():
+        for quadrature, mc in ((pr.target_variance(), super(CircleQuantileProblem, pr).target_variance(1 << 20)),
+                               (pr.source_variance(), super(CircleQuantileProblem, pr).source_variance(1 << 20))):
+            assert mc == pytest.approx(quadrature, rel=1e-2)
+
+
 @pytest.mark.parametrize("manifold", [Circle(), SE2(), SO3(), Torus(dim=3), Euclidean(dim=4)],
                          ids=lambda m: type(m).__name__)
 def test_potential_gradient_matches_finite_differences(manifold):

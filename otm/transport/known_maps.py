@@ -36,7 +36,6 @@ from otm.registry import Registry
 
 TWO_PI = 2.0 * math.pi
 #: wraps of each Gaussian summed into a wrapped density or CDF (|k| <= 4: exact to float64 for scale <= 2)
-_WRAPS = np.arange(-4, 5)
 
 MapFn = Callable[[torch.Tensor], torch.Tensor]
 
@@ -131,18 +130,28 @@ class WrappedMixture:
         if abs(sum(self.weights) + self.uniform - 1.0) > 1e-9 or min(self.weights, default=0) < 0:
             raise ValueError("weights and uniform must be >= 0 and sum to 1")
 
+    def _wraps(self) -> np.ndarray:
+        """The wraps k of t + 2 pi k (t in [0, 2pi], means in [0, 2pi)) that come within 9 scales of a
+        mean: the others add under 1e-18 to the density and to the CDF's increments."""
+        k = 1 + math.ceil(9.0 * max(self.scales, default=0.0) / TWO_PI)
+        return np.arange(-k, k + 1)
+
+    def _components(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.remainder(np.array(self.means), TWO_PI)[:, None], np.array(self.scales)[:, None]
+
     def density(self, theta: np.ndarray) -> np.ndarray:
         t = np.asarray(theta, dtype=np.float64)[..., None, None]
-        mu, s = np.array(self.means)[:, None], np.array(self.scales)[:, None]
-        z = (t + TWO_PI * _WRAPS - mu) / s
+        mu, s = self._components()
+        z = (t + TWO_PI * self._wraps() - mu) / s
         pdf = np.exp(-0.5 * z * z) / (s * math.sqrt(TWO_PI))
         return (np.array(self.weights) * pdf.sum(-1)).sum(-1) + self.uniform / TWO_PI
 
     def cdf(self, theta: np.ndarray) -> np.ndarray:
         """Mass of [0, theta) for theta in [0, 2pi], closed-form."""
         t = np.asarray(theta, dtype=np.float64)[..., None, None]
-        mu, s = np.array(self.means)[:, None], np.array(self.scales)[:, None]
-        per = ndtr((t + TWO_PI * _WRAPS - mu) / s) - ndtr((TWO_PI * _WRAPS - mu) / s)
+        mu, s = self._components()
+        wraps = self._wraps()
+        per = ndtr((t + TWO_PI * wraps - mu) / s) - ndtr((TWO_PI * wraps - mu) / s)
         return (np.array(self.weights) * per.sum(-1)).sum(-1) + self.uniform * t[..., 0, 0] / TWO_PI
 
     def sample(self, n: int, generator: torch.Generator) -> torch.Tensor:
@@ -216,6 +225,24 @@ class CircleQuantileProblem(KnownMapProblem):
     def exact_cost(self, n: int = 0, seed: int = 0) -> float:
         """(1/2) int p(x) d(x, T*(x))^2 dx on the grid (``n``, ``seed`` unused: no sampling)."""
         return self._cost
+
+    def target_variance(self, n: int = 0, seed: int = 0) -> float:
+        """Var(Q) by quadrature (``n``, ``seed`` unused: no sampling)."""
+        return self._cached(("target",), lambda: _circle_half_mean_sq_dist(self.target))
+
+    def source_variance(self, n: int = 0, seed: int = 0) -> float:
+        """Var(P) by quadrature (``n``, ``seed`` unused: no sampling)."""
+        return self._cached(("source",), lambda: _circle_half_mean_sq_dist(self.source))
+
+
+def _circle_half_mean_sq_dist(dist: WrappedMixture, grid: int = 1 << 18) -> float:
+    """(1/2) E d(Y, Y')^2 for independent Y, Y' ~ ``dist``: the circular autocorrelation of its cell masses
+    (by FFT) against the squared distance of each lag; cell-centre quadrature, exact to ~(2pi / grid)^2."""
+    mass = np.diff(dist.cdf(np.linspace(0.0, TWO_PI, grid + 1)))
+    spectrum = np.fft.rfft(mass)
+    lag_mass = np.fft.irfft(spectrum * spectrum.conj(), n=grid)   # sum_i mass_i mass_(i + k)
+    lag = np.arange(grid) * (TWO_PI / grid)
+    return 0.5 * float(np.dot(lag_mass, np.minimum(lag, TWO_PI - lag) ** 2))
 
 
 # ---- every manifold: gradients of smooth potentials ------------------------------------
@@ -462,7 +489,9 @@ def wrapped_mixture(dist) -> WrappedMixture | None:
 @KNOWN_PROBLEMS.register(Circle)
 def _circle_problem(manifold: Circle, source, target) -> CircleQuantileProblem | None:
     p, q = wrapped_mixture(source), wrapped_mixture(target)
-    return None if p is None or q is None else CircleQuantileProblem("run", p, q)
+    # a run's scores: 2^18 grid points put T*'s shift and quantiles within ~1e-5 in mass, orders of
+    # magnitude below a trained map's error, in a quarter of the benchmark cases' time
+    return None if p is None or q is None else CircleQuantileProblem("run", p, q, grid=1 << 18)
 
 
 def uvp_scores(problem: KnownMapProblem, forward: MapFn, backward: MapFn | None, n: int,
