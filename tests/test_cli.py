@@ -112,9 +112,10 @@ def test_sigterm_then_resume_equals_uninterrupted_run(workdir):
 
 @pytest.mark.slow
 def test_s1_case_1_splits_mass_both_ways(workdir):
-    """The paper's point: half of P moves clockwise, half counter-clockwise (not a rotation by pi)."""
+    """The paper's point: half of P moves clockwise, half counter-clockwise (not a rotation by pi).
+    On S1 the forward map is the entropic part's (fitted before training), so 100 iterations do."""
     run_dir = workdir / "split"
-    run_otm(["train", "manifold=s1", "optimizer.iterations=600", "data.n_train=4000", "optimizer.phi_batch_size=256",
+    run_otm(["train", "manifold=s1", "optimizer.iterations=100", "data.n_train=4000", "optimizer.phi_batch_size=256",
              "eval.n=1000", "map.forward=gradient", "eval.n_reference=20000", "eval.repeats=1",
              f"hydra.run.dir={run_dir}"], workdir)
     s = np.load(run_dir / "samples.npz")
