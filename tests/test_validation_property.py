@@ -6,15 +6,13 @@ hundred examples fit in CI time; `test_cli.py` drives the same errors through a 
 
 from __future__ import annotations
 
-import contextlib
-import io
 import itertools
 
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from otm.cli import main
+from conftest import run_otm_in_process
 
 _words = st.sampled_from(["abc", "fast", "x1", "none_", "gpu"])
 _nonpositive = st.floats(max_value=0.0, allow_nan=False, allow_infinity=False).map(repr)
@@ -62,14 +60,9 @@ _counter = itertools.count()
 def test_invalid_value_exits_2_naming_the_key(tmp_path, data):
     key = data.draw(st.sampled_from(sorted(INVALID)), label="key")
     value = data.draw(INVALID[key], label="value")
-    err = io.StringIO()
-    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
-        try:
-            main(["train", f"{key}={value}", f"hydra.run.dir={tmp_path / str(next(_counter))}"])
-            code = 0
-        except SystemExit as e:
-            code = e.code
-    text = err.getvalue()
+    proc = run_otm_in_process(["train", f"{key}={value}", f"hydra.run.dir={tmp_path / str(next(_counter))}"],
+                              tmp_path)
+    code, text = proc.returncode, proc.stderr
     lines = [ln for ln in text.splitlines() if ln.startswith("otm: error:")]
     assert code == 2, (key, value, text[-500:])
     assert len(lines) == 1 and key in lines[0], (key, value, text[-500:])
