@@ -159,15 +159,49 @@ def _admit(name: str, args: list[str], run) -> None:
         sys.exit(0)
 
 
+class _ConsoleStream:
+    """stdout or stderr, as every writer of the run sees it (logging, tqdm, messages): once its reader has
+    gone (`otm train | head`, the reading process killed), what is written goes to devnull and the run goes on; it
+    still logs to its folder, and records how it ended."""
+
+    def __init__(self, stream):
+        self._stream, self.reader_gone = stream, False
+
+    def _drop(self) -> None:
+        self.reader_gone = True
+        try:  # the buffered text and the interpreter's last flush then go to devnull
+            os.dup2(os.open(os.devnull, os.O_WRONLY), self._stream.fileno())
+        except (OSError, ValueError):
+            pass
+
+    def write(self, text: str) -> int:
+        try:
+            return self._stream.write(text)
+        except BrokenPipeError:
+            self._drop()
+            return len(text)
+
+    def flush(self) -> None:
+        try:
+            self._stream.flush()
+        except BrokenPipeError:
+            self._drop()
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
+
+
 def main(argv: list[str] | None = None) -> None:
-    """`otm ...`; output piped into a command that stops reading (`otm train --help | head`) ends quietly."""
+    """`otm ...`; output piped into a command that stops reading (`otm train --help | head`, or a run's
+    log) does not stop it."""
+    saved = sys.stdout, sys.stderr
+    sys.stdout, sys.stderr = _ConsoleStream(sys.stdout), _ConsoleStream(sys.stderr)
     try:
         _main(argv)
         sys.stdout.flush()
-    except BrokenPipeError:
-        # Python's advice: point stdout at devnull so the interpreter's final flush does not fail again
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        sys.exit(1)
+        sys.stderr.flush()
+    finally:
+        sys.stdout, sys.stderr = saved
 
 
 def _main(argv: list[str] | None = None) -> None:

@@ -205,3 +205,21 @@ def test_resume_refuses_code_payload_and_corrupt_checkpoint(workdir, finished_ru
         assert "checkpoint.pt" in _one_error_line(proc)
         assert ckpt.read_bytes() == bad  # refused, nothing overwritten
     assert not (workdir / "ran").exists()
+
+
+def test_run_goes_on_when_its_console_reader_goes(workdir):
+    """`otm train ... | head`: the reader stops after a few bytes; the run still finishes and says so."""
+    import os
+    import subprocess
+
+    from conftest import otm_cmd
+
+    run_dir = workdir / "run"
+    proc = subprocess.Popen([*otm_cmd(), "train", *TINY, f"hydra.run.dir={run_dir}"], cwd=workdir,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    assert proc.stdout.read(20)
+    proc.stdout.close()
+    assert proc.wait(timeout=300) == 0
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    assert metrics["status"] == "finished"
+    assert "iteration" in (run_dir / "train.log").read_text()
