@@ -138,14 +138,14 @@ LANDMARKS = Benchmark(
 TORUS_LF = Benchmark(
     title="The coupled torus filtered from its simulator alone",
     intro=("`model=torus_dynamic model.dim=8 model.coupling=0.3` (Kuramoto-coupled angles, a range reading each; "
-           "20 steps, 10 simulations per seed) run by the filters that need only a reading simulator: the OT filter "
+           "20 steps, 10 simulations per seed, three evaluation seeds) run by the filters that need only a reading simulator: the OT filter "
            "(the torus recipe), the EnKF on simulated readings, and ABC-SMC with an adaptive tolerance, the latter "
            "rerun at the OT filter's wall time and at its model simulations. The likelihood is used only by the "
            "reference (`gibbs_reference`, whose own check is in docs/scaling-filter.md: ED / floor 12 [4.6, 24] to a "
            "run with twice its chains and sweeps, so only ED / floor differences well above that are resolved)."),
     model="torus_dynamic", filters=["ot", "enkf", "abc_smc", "gibbs_reference"],
     configs=[("d = 8, coupling 0.3", ["model.dim=8", "model.coupling=0.3"])], errors=["angle", "f"],
-    calibration=["hpd50", "hpd90"], seeds=EVALUATION_SEEDS[:1], steps=20, reference="gibbs_reference",
+    calibration=["hpd50", "hpd90"], seeds=EVALUATION_SEEDS[:3], steps=20, reference="gibbs_reference",
     baseline="abc_smc", command="make likelihood-free")
 
 MARKER = Benchmark(
