@@ -138,8 +138,9 @@ LANDMARKS = Benchmark(
 TORUS_LF = Benchmark(
     title="The coupled torus filtered from its simulator alone",
     intro=("`model=torus_dynamic model.dim=8 model.coupling=0.3` (Kuramoto-coupled angles, a range reading each; "
-           "20 steps, 10 simulations per seed, three evaluation seeds) run by the filters that need only a reading simulator: the OT filter "
-           "(the torus recipe), the EnKF on simulated readings, and ABC-SMC with an adaptive tolerance, the latter "
+           "20 steps, 10 simulations per seed, three evaluation seeds) run by the filters that need only a reading "
+           "simulator: the OT filter (the torus recipe), the EnKF on simulated readings, and ABC-SMC with an "
+           "adaptive tolerance, the latter "
            "rerun at the OT filter's wall time and at its model simulations. The likelihood is used only by the "
            "reference (`gibbs_reference`, whose own check is in docs/scaling-filter.md: ED / floor 12 [4.6, 24] to a "
            "run with twice its chains and sweeps, so only ED / floor differences well above that are resolved)."),
