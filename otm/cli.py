@@ -161,14 +161,13 @@ def _admit(name: str, args: list[str], run) -> None:
 
 class _ConsoleStream:
     """stdout or stderr, as every writer of the run sees it (logging, tqdm, messages): once its reader has
-    gone (`otm train | head`, the reading process killed), what is written goes to devnull and the run goes on; it
-    still logs to its folder, and records how it ended."""
+    gone (`otm train | head`, the reading process killed), what is written goes to devnull and the run goes
+    on; it still logs to its folder, and records how it ended."""
 
     def __init__(self, stream):
-        self._stream, self.reader_gone = stream, False
+        self._stream = stream
 
     def _drop(self) -> None:
-        self.reader_gone = True
         try:  # the buffered text and the interpreter's last flush then go to devnull
             os.dup2(os.open(os.devnull, os.O_WRONLY), self._stream.fileno())
         except (OSError, ValueError):
