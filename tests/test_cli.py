@@ -216,7 +216,8 @@ def test_run_goes_on_when_its_console_reader_goes(workdir):
 
     run_dir = workdir / "run"
     proc = subprocess.Popen([*otm_cmd(), "train", *TINY, f"hydra.run.dir={run_dir}"], cwd=workdir,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
     assert proc.stdout.read(20)
     proc.stdout.close()
     assert proc.wait(timeout=300) == 0
