@@ -378,6 +378,10 @@ class FilterSettings:
     reference_anneal: bool = setting(False, "dynamic, gibbs_reference: at filter.ed_ticks (those it is scored at) "
                                             "draw the chains afresh by annealing the model's coupling from 0, "
                                             "so that the sign patterns of coupled angles carry their weights")
+    reference_from: Optional[str] = setting(None, "dynamic: an earlier run (its folder or reference.pt) with the "
+                                                  "same seed, model and reference settings: its reference's recorded "
+                                                  "draws stand in for running the reference again (equal-compute "
+                                                  "reruns on the same simulations); null: run it")
     ess_threshold: float = setting(0.5, "dynamic, sir and sir_reg: resample when the effective sample size falls "
                                         "below this fraction of filter.particles")
     sir_bandwidth: float = setting(1.0, "dynamic, sir_reg: the kernel jitter after resampling, in units of the "
@@ -425,6 +429,8 @@ class FilterSettings:
             require(self.stages == 1 or self.localise == 1.0, k("stages"), self.stages,
                     f"must be 1 while {k('localise')}={self.localise}: tempered stages start from the whole "
                     f"prior, so add {k('localise')}=1 to temper")
+            require(self.reference_from is None, k("reference_from"), self.reference_from,
+                    "must be null in static mode (it replays a dynamic run's reference filter)")
             return
         check_int(k("steps"), self.steps, 1)
         check_int(k("simulations"), self.simulations, 1)
@@ -453,6 +459,8 @@ class FilterSettings:
         check_bool(k("reference_anneal"), self.reference_anneal)
         check_int(k("reference_cells"), self.reference_cells, 16)
         check_int(k("reference_moves"), self.reference_moves, 1)
+        require(self.reference_from is None or isinstance(self.reference_from, str), k("reference_from"),
+                self.reference_from, "must be null or the path of an earlier run")
         check_number(k("localise_side"), self.localise_side, low=0.0, high=0.5,
                      allowed="must lie in [0, 0.5] (a share of the kept readings; 0: no redraws)")
         check_int(k("iterations_first"), self.iterations_first, 1)

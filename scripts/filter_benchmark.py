@@ -138,7 +138,7 @@ LANDMARKS = Benchmark(
 TORUS_LF = Benchmark(
     title="The coupled torus filtered from its simulator alone",
     intro=("`model=torus_dynamic model.dim=8 model.coupling=0.3` (Kuramoto-coupled angles, a range reading each; "
-           "20 steps, 10 simulations per seed, three evaluation seeds) run by the filters that need only a reading "
+           "20 steps, 10 simulations per seed, ten evaluation seeds) run by the filters that need only a reading "
            "simulator: the OT filter (the torus recipe), the EnKF on simulated readings, and ABC-SMC with an "
            "adaptive tolerance, the latter "
            "rerun at the OT filter's wall time and at its model simulations. The likelihood is used only by the "
@@ -146,7 +146,7 @@ TORUS_LF = Benchmark(
            "run with twice its chains and sweeps, so only ED / floor differences well above that are resolved)."),
     model="torus_dynamic", filters=["ot", "enkf", "abc_smc", "gibbs_reference"],
     configs=[("d = 8, coupling 0.3", ["model.dim=8", "model.coupling=0.3"])], errors=["angle", "f"],
-    calibration=["hpd50", "hpd90"], seeds=EVALUATION_SEEDS[:3], steps=20, reference="gibbs_reference",
+    calibration=["hpd50", "hpd90"], seeds=EVALUATION_SEEDS, steps=20, reference="gibbs_reference",
     baseline="abc_smc", command="make likelihood-free")
 
 MARKER = Benchmark(
@@ -187,7 +187,7 @@ def run_seed(bench: Benchmark, label: str, overrides: list[str], seed: int, extr
         one_setup = [f"~filter.u_assumed.{other}" for other in main["setups"] if other != setup]
         out["equal"][setup] = run_equal_compute([*base, *one_setup], main, setup, bench.steps, root, f"{tag}_{setup}",
                                                 extra_filters=(reference,) if reference else (),
-                                                baseline=bench.baseline)
+                                                baseline=bench.baseline, reference_from=root / tag)
     print(f"  {label}, seed {seed}: {time.perf_counter() - t0:.0f} s", flush=True)
     return out
 

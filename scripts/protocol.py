@@ -114,13 +114,16 @@ def _probe_equal_time(base: list[str], n: int, ot_wall: float, steps: int, root:
 
 def run_equal_compute(base: list[str], metrics: dict, setup: str, steps: int, root: Path, tag: str,
                       extra_filters: tuple[str, ...] = (), log=print, max_tries: int = 6,
-                      baseline: str = "sir") -> dict[str, dict]:
+                      baseline: str = "sir", reference_from: Path | None = None) -> dict[str, dict]:
     """The ``baseline`` (the standard SIR, or ABC-SMC for a likelihood-free model) at equal wall time and
     at equal simulations (each its own run of ``base`` with only that filter, and ``extra_filters`` such
     as the reference): kind -> {"particles", "metrics",
     "halved" (how many times memory halved it or its probe), "wall_ok" (its wall time >= OT's)}. The
     equal-time N grows from the linear estimate until the SIR's wall time reaches the OT filter's. The
-    halvings are kept beside a finished run (protocol.json), so a rerun that reuses it reports them."""
+    halvings are kept beside a finished run (protocol.json), so a rerun that reuses it reports them.
+    ``reference_from``: the main run's folder; where it holds its reference's record (reference.pt), the
+    reruns replay it (``filter.reference_from``) instead of running the reference again on the same
+    simulations."""
     want = equal_compute_particles(metrics, setup, steps, baseline)
     ot_wall, _ = ot_costs(metrics, setup)
     done = _finished(root, f"{tag}_{baseline}_time_")
@@ -131,6 +134,8 @@ def run_equal_compute(base: list[str], metrics: dict, setup: str, steps: int, ro
         want["time"], probe_halved = _probe_equal_time(base, want["time"], ot_wall, steps, root, tag, log,
                                                        baseline=baseline)
     filters = f"filter.filters=[{','.join((baseline, *extra_filters))}]"
+    if extra_filters and reference_from is not None and (reference_from / "reference.pt").is_file():
+        base = [*base, f"filter.reference_from={reference_from.resolve()}"]
     out = {}
     for kind, n in want.items():
         halved, res, wall = probe_halved if kind == "time" else 0, None, float("nan")

@@ -16,7 +16,8 @@ def _loop(filters_fn, sim, model):
     filters = filters_fn()
     gens = {k: torch.Generator().manual_seed(i + 7) for i, k in enumerate(filters)}
     reference = reference_of(filters)
-    return FilterLoop(model, sim, filters, gens, prior_seed=3, reference=reference, reference_ticks=[2, 5])
+    return FilterLoop(model, sim, filters, gens, prior_seed=3, reference=reference, reference_ticks=[2, 5],
+                      record_reference=True)
 
 
 # the circle's case trains the OT filter (~20 s): the full suite runs it, the edit loop the torus
@@ -71,6 +72,9 @@ def test_a_loop_stopped_at_a_tick_resumes_to_the_same_numbers(stops, case):
     for k in full.reference_ed:
         for t in full.reference_ed[k]:
             assert torch.equal(out.reference_ed[k][t], full.reference_ed[k][t]), (k, t)
+    # the reference's record (what a later run replays): every tick's draws, the same after the stops
+    assert full.reference_draws.shape[:2] == (3, 7)
+    assert torch.equal(out.reference_draws, full.reference_draws)
 
 
 def test_a_stop_inside_an_update_resumes_from_the_start_of_that_tick():

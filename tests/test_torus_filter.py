@@ -125,6 +125,23 @@ def test_otm_filter_runs_the_torus_model_and_writes_the_reference_metrics(tmp_pa
     c = json.loads((coupled / "metrics.json").read_text())["setups"]["default"]
     assert set(c["mse_time_avg"]) == {"ot", "sir", "enkf", "gibbs_reference"}
     assert set(c["ed_over_floor"]["ot"]) == {"1", "5"} and "gibbs_reference" not in c["ed_over_floor"]
+    # a rerun with other filters on the same simulations replays the reference's record instead of running it
+    assert (coupled / "reference.pt").is_file()
+    replayed = tmp_path / "replayed"
+    proc = subprocess.run([*cmd[:5], "model.dim=2", "model.coupling=0.3", "filter.reference_chains=200",
+                           *cmd[6:-1], "filter.filters=[enkf,gibbs_reference]", f"filter.reference_from={coupled}",
+                           f"hydra.run.dir={replayed}"], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    r = json.loads((replayed / "metrics.json").read_text())["setups"]["default"]
+    assert r["ed_over_floor"]["enkf"] == c["ed_over_floor"]["enkf"]       # the same draws scored the same way
+    assert r["rmse"]["gibbs_reference"] == c["rmse"]["gibbs_reference"]
+    assert r["diagnostics"]["gibbs_reference"]["replayed"] is True
+    # a record of other simulations (another seed) is refused at start-up, naming the key and what differs
+    bad = run_otm_in_process(["filter", *cmd[4:5], "model.dim=2", "model.coupling=0.3", "filter.reference_chains=200",
+                              *cmd[6:-1], "seed=5", f"filter.reference_from={coupled}", "hydra.run.dir=bad3"],
+                             tmp_path)
+    assert bad.returncode == 2 and "filter.reference_from: recorded with other settings" in bad.stderr
+    assert "seed 0 there, 5 here" in bad.stderr
 
 
 def test_the_iterations_rule_grows_with_the_dimension():

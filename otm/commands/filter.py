@@ -2,15 +2,18 @@
 
 The library (:mod:`otm.filtering`) builds, checks and runs; this module writes what it returns into
 the run folder: metrics.json's numbers (through the task), posterior.npz or trajectories.npz,
-history.json or rmse.md, and the figures (:mod:`otm.plots.filter_figures`).
+history.json or rmse.md, the reference's record (reference.pt, which ``filter.reference_from`` replays in
+a later run) and the figures (:mod:`otm.plots.filter_figures`).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from pathlib import Path
+
 from otm.commands.rundir import HISTORY, RunDir
-from otm.settings import FilterConfig
+from otm.settings import ConfigError, FilterConfig
 
 NAME = "filter"
 DESCRIPTION = "sample posteriors with conditional transport maps (eq. max-min-OT-FPF)"
@@ -20,6 +23,8 @@ KEY_METRIC = "key_metric"
 EXTENDABLE = ("optimizer.iterations", "filter.simulations", "filter.u_assumed.*")
 #: the config groups this command composes
 GROUPS = ("model", "network", "optimizer", "experiment", "recipe")
+#: a dynamic run's record of its reference filter's draws (``filter.reference_from`` replays it)
+REFERENCE = "reference.pt"
 
 
 def register_schemas() -> None:
@@ -44,20 +49,44 @@ def help_rows() -> list[tuple[str, list[tuple[str, str, str]]]]:
             for kind, cls in MODELS.items()]
 
 
-def prepare(settings: FilterConfig):
-    """The run's model, observation and filters, built and checked (ConfigError before any work)."""
+def load_reference(value: str) -> dict:
+    """The reference record of ``filter.reference_from``: a run folder's reference.pt, or that file."""
     import torch
 
+    path = Path(value)
+    path = path / REFERENCE if path.is_dir() else path
+    if not path.is_file():
+        raise ConfigError(f"filter.reference_from={value}: no {REFERENCE} there (a finished dynamic run whose "
+                          f"reference filter carries particles writes one)")
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:   # a truncated or foreign file
+        why = (str(e).strip().splitlines() or [type(e).__name__])[0]
+        raise ConfigError(f"filter.reference_from={value}: {path} is not a reference record ({why})") from None
+
+
+def prepare(settings: FilterConfig):
+    """The run's model, observation and filters, built and checked, and the reference record it replays
+    (ConfigError before any work)."""
+    import torch
+
+    from otm.filtering.dynamic import check_replay
     from otm.filtering.setup import FilterSetup
 
     if settings.threads:
         torch.set_num_threads(settings.threads)
-    return FilterSetup(settings)
+    setup = FilterSetup(settings)
+    replay = None
+    if settings.dynamic and settings.filter.reference_from is not None:
+        replay = load_reference(settings.filter.reference_from)
+        check_replay(setup, replay)
+    return setup, replay
 
 
-def execute(setup, run: RunDir, resume: bool = False) -> dict:
+def execute(prepared, run: RunDir, resume: bool = False) -> dict:
     """Run (or continue) the filtering example in ``run``; write its arrays, tables and figures there;
     return the numbers of metrics.json (the task writes it last)."""
+    setup, replay = prepared
     cfg = setup.settings
     if cfg.figures:
         from otm.plots import filter_figures
@@ -75,8 +104,12 @@ def execute(setup, run: RunDir, resume: bool = False) -> dict:
         return result.numbers
     from otm.filtering.dynamic import run_dynamic
 
-    result = run_dynamic(setup, run.checkpoint, resume)
+    result = run_dynamic(setup, run.checkpoint, resume, replay)
     np.savez(run.file("trajectories.npz"), **result.arrays)
+    if result.reference_record is not None:
+        import torch
+
+        torch.save(result.reference_record, run.file(REFERENCE))
     run.file("rmse.md").write_text(rmse_table(result.numbers, setup.model.error_labels))
     if cfg.figures:
         title = title or cfg.model.name

@@ -18,13 +18,19 @@ import numpy as np
 import torch
 
 from otm import stopping
+from otm.checks import ConfigError
 from otm.filtering.filters import reference_of
-from otm.filtering.sequential import FilterLoop, LoopInterrupted
+from otm.filtering.replayed_reference import ReplayedFilter
+from otm.filtering.sequential import FilterLoop, LoopInterrupted, ParticleFilter
 from otm.filtering.setup import FilterSetup, generator, sub_seed
 from otm.filtering.state_space import Simulation
 from otm.transport.checkpoint import CheckpointError, check_compatible, load_checkpoint, save_checkpoint
 
 log = logging.getLogger(__name__)
+
+
+#: the most memory (bytes) a record of the reference's draws may hold; a longer run records none
+RECORD_LIMIT = 2 ** 29
 
 
 def native(x: torch.Tensor) -> np.ndarray:
@@ -40,8 +46,18 @@ def simulate_runs(setup: FilterSetup, sims: list[int]) -> Simulation:
                       observations=cat("observations"), prior_mean=cat("prior_mean"), prior_cov=cat("prior_cov"))
 
 
+def _replayed(replay: dict, sims: list[int], sim: Simulation) -> ReplayedFilter:
+    """The recorded reference of the simulations ``sims`` (replay: one setup's record, checked by
+    :func:`check_replay`), refused (ConfigError) where their measurements differ from this run's."""
+    for j, i in enumerate(sims):
+        if not torch.equal(replay["sims"][str(i)]["observations"].to(sim.observations.device), sim.observations[j]):
+            raise ConfigError(f"filter.reference_from: simulation {i}'s measurements differ from those of the "
+                              f"recorded run")
+    return ReplayedFilter(torch.stack([replay["sims"][str(i)]["draws"] for i in sims]), replay.get("costs"))
+
+
 def simulate(setup: FilterSetup, u_assumed: float | None, sims: list[int], desc: str = "",
-             loop_state: dict | None = None) -> tuple[dict, list[dict], dict]:
+             loop_state: dict | None = None, replay: dict | None = None) -> tuple[dict, list[dict], dict]:
     """Simulations ``sims`` side by side: (seconds per filter, one result per simulation, diagnostics).
 
     Every filter starts from the same prior particles and sees the same inputs and measurements;
@@ -49,7 +65,9 @@ def simulate(setup: FilterSetup, u_assumed: float | None, sims: list[int], desc:
     result holds the simulation's truth, inputs and measurements, every filter's point estimate
     at every tick and its squared errors (the model's ``errors``); the first also the particles
     the figures show. ``loop_state`` (a :class:`~otm.filtering.sequential.LoopInterrupted`'s) continues
-    the same simulations from the tick where they stopped.
+    the same simulations from the tick where they stopped. With ``replay`` (this setup's part of a
+    recorded reference) the reference replays those draws; without, a reference that carries particles
+    is recorded (each result's ``reference_draws``).
     """
     sim = simulate_runs(setup, sims)
     seen = sim if u_assumed is None else sim.with_constant_input(u_assumed)
@@ -58,10 +76,20 @@ def simulate(setup: FilterSetup, u_assumed: float | None, sims: list[int], desc:
     gens = {k: generator(setup.seed, k, *tag) for k in filters}
     f = setup.settings.filter
     reference = reference_of(filters)
+    if replay is not None and reference is not None:
+        filters[reference] = _replayed(replay, sims, sim)
+    record = replay is None and isinstance(filters.get(reference), ParticleFilter)
+    if record:
+        draws = min(filters[reference].n, setup.settings.eval.ed_particles)
+        size = (sim.steps + 1) * len(sims) * draws * 8 * max(1, math.prod(setup.manifold.point_shape))
+        if size > RECORD_LIMIT:
+            log.info("no record of %s for a later run to replay: %d ticks x %d runs x %d draws would hold %.1f GiB",
+                     reference, sim.steps + 1, len(sims), draws, size / 2 ** 30)
+            record = False
     loop = FilterLoop(setup.model, seen, filters, gens, prior_seed=sub_seed(setup.seed, "particles", *tag),
                       desc=desc or "filter", reference=reference,
                       reference_ticks=[t for t in f.ed_ticks if t <= sim.steps],
-                      reference_particles=setup.settings.eval.ed_particles)
+                      reference_particles=setup.settings.eval.ed_particles, record_reference=record)
     if loop_state is not None:
         loop.load_state_dict(loop_state)
         log.info("continuing %s at tick %d of %d", desc or "the filters", loop.tick, sim.steps)
@@ -77,6 +105,8 @@ def simulate(setup: FilterSetup, u_assumed: float | None, sims: list[int], desc:
             res["ed"] = {k: {int(t): float(v[i]) for t, v in ticks.items()} for k, ticks in out.reference_ed.items()}
             res["ed_floor"] = {k: {int(t): float(v[i]) for t, v in ticks.items()}
                                for k, ticks in out.reference_floor.items()}
+        if out.reference_draws is not None:
+            res["reference_draws"] = out.reference_draws[i]
         if i == 0:
             res["snapshots"] = out.snapshots
             res["snapshot_ticks"] = out.snapshot_ticks
@@ -167,12 +197,46 @@ def summarise(model, sims: list[dict], filters: list[str], errors: list[str]) ->
 
 @dataclass
 class DynamicResult:
-    """What a dynamic run produced: metrics.json's numbers, trajectories.npz's arrays, and each filter's
-    root mean square errors at every tick (setup -> filter -> error -> (T,), in the reported units)."""
+    """What a dynamic run produced: metrics.json's numbers, trajectories.npz's arrays, each filter's
+    root mean square errors at every tick (setup -> filter -> error -> (T,), in the reported units), and
+    the reference's record that a later run on the same simulations replays (``filter.reference_from``;
+    None without a reference that carries particles)."""
 
     numbers: dict
     arrays: dict[str, np.ndarray]
     rms_per_tick: dict
+    reference_record: dict | None = None
+
+
+def reference_meta(setup: FilterSetup) -> dict:
+    """What a recorded reference depends on: a replay must match all of it."""
+    cfg, f = setup.settings, setup.settings.filter
+    return {"reference": reference_of(f.filters), "seed": setup.seed, "model_config": asdict(cfg.model),
+            "steps": f.steps, "ed_ticks": list(f.ed_ticks), "ed_particles": cfg.eval.ed_particles,
+            **{k: v for k, v in asdict(f).items() if k.startswith("reference_") and k != "reference_from"}}
+
+
+def check_replay(setup: FilterSetup, replay: dict) -> None:
+    """ConfigError naming ``filter.reference_from`` where a recorded reference does not fit this run: other
+    settings it depends on, or a setup it did not record."""
+    key, now, then = "filter.reference_from", reference_meta(setup), replay["meta"]
+    if now["reference"] is None:
+        raise ConfigError(f"{key}: replays a reference, and filter.filters={list(setup.settings.filter.filters)} "
+                          f"names none")
+    differ = [k for k in now if now[k] != then.get(k)]
+    if differ:
+        raise ConfigError(f"{key}: recorded with other settings than this run's: " + "; ".join(
+            f"{k} {then.get(k)!r} there, {now[k]!r} here" for k in differ))
+    for name, u in _setups(setup.settings.filter).items():
+        rec = replay["setups"].get(name)
+        if rec is None or rec["u_assumed"] != u:
+            there = "no such setup" if rec is None else f"its filters told u={rec['u_assumed']}"
+            raise ConfigError(f"{key}: has no record of setup {name} with u={u} ({there}; it records "
+                              f"{', '.join(sorted(replay['setups']))})")
+        missing = [i for i in range(setup.settings.filter.simulations) if str(i) not in rec["sims"]]
+        if missing:
+            raise ConfigError(f"{key}: records simulations {sorted(map(int, rec['sims']))} of setup {name}, not "
+                              f"{missing} (filter.simulations={setup.settings.filter.simulations} here)")
 
 
 def model_numbers(settings) -> dict:
@@ -185,12 +249,16 @@ def model_numbers(settings) -> dict:
     return {f.name: getattr(settings, f.name) for f in fields(settings) if f.name not in common}
 
 
-def run_dynamic(setup: FilterSetup, checkpoint: Path | None = None, resume: bool = False) -> DynamicResult:
+def run_dynamic(setup: FilterSetup, checkpoint: Path | None = None, resume: bool = False,
+                replay: dict | None = None) -> DynamicResult:
     """Every setup of ``filter.u_assumed``, ``filter.simulations`` runs each; the finished setups are kept
-    in ``checkpoint``, from which ``resume`` continues."""
+    in ``checkpoint``, from which ``resume`` continues. ``replay``: an earlier run's ``reference_record``
+    on the same simulations, whose reference draws stand in for running the reference again."""
     cfg, f, mc, model = setup.settings, setup.settings.filter, setup.settings.model, setup.model
     ckpt = checkpoint
     setups = _setups(f)
+    if replay is not None:
+        check_replay(setup, replay)
     # everything the finished simulations depend on; more simulations or other setups may be added
     recipe = {k: v for k, v in asdict(f).items() if k not in ("simulations", "u_assumed")}
     meta = {**setup.meta(), "seed": setup.seed, "model_config": asdict(mc), "filter": recipe,
@@ -230,7 +298,8 @@ def run_dynamic(setup: FilterSetup, checkpoint: Path | None = None, resume: bool
             cont = partial if partial is not None and partial["setup"] == name and partial["sims"] == todo else None
             try:
                 seconds, results, diag = simulate(setup, u, todo, desc=f"{name} [{j + 1}/{len(setups)}]",
-                                                  loop_state=None if cont is None else cont["loop"])
+                                                  loop_state=None if cont is None else cont["loop"],
+                                                  replay=None if replay is None else replay["setups"][name])
             except LoopInterrupted as e:
                 # the finished setups, and this one's state after its last whole tick
                 partial = {"setup": name, "sims": todo, "loop": e.state}
@@ -289,10 +358,27 @@ def run_dynamic(setup: FilterSetup, checkpoint: Path | None = None, resume: bool
     if filter_time:  # this session's seconds: each setup's wall time, each filter's predict and update calls
         numbers["timing"] = {"setup_wall_s": wall, "filter_s_per_setup": filter_time, "compiled": setup.compile}
         numbers["filter_time_s"] = {k: sum(v[k] for v in filter_time.values()) for k in f.filters}
+    record = None if replay is not None else _reference_record(setup, done, diagnostics)
     for name, v in numbers["setups"].items():
         log.info("setup %s: root mean square errors %s", name,
                  "; ".join(f"{k.upper()} " + ", ".join(f"{e} {r:.4g}" for e, r in errs.items())
                            for k, errs in v["rmse"].items()))
-    return DynamicResult(numbers, arrays, rms_per_tick)
+    return DynamicResult(numbers, arrays, rms_per_tick, record)
+
+
+def _reference_record(setup: FilterSetup, done: dict, diagnostics: dict) -> dict | None:
+    """The reference's draws at every tick of every simulation and setup, with the measurements they
+    took and what they cost (None where some simulation has none: no reference that carries particles)."""
+    reference = reference_of(setup.settings.filter.filters)
+    runs = [r for sims in done.values() for r in sims.values()]
+    if reference is None or not runs or not all("reference_draws" in r for r in runs):
+        return None
+    setups = _setups(setup.settings.filter)
+    return {"meta": reference_meta(setup),
+            "setups": {name: {"u_assumed": setups[name],
+                              "costs": diagnostics.get(name, {}).get(reference, {}).get("costs", {}),
+                              "sims": {i: {"draws": r["reference_draws"], "observations": r["observations"]}
+                                       for i, r in sims.items()}}
+                       for name, sims in done.items()}}
 
 

@@ -190,6 +190,8 @@ class FilterRun:
     reference_floor: dict[str, dict[int, torch.Tensor]] = field(default_factory=dict)
     #: filter -> name -> (K, M) the model's calibration at every measurement tick
     calibration: dict[str, dict[str, torch.Tensor]] = field(default_factory=dict)
+    #: with ``record_reference``: (K, T + 1, n, *point) the reference's draws at ticks 0..T
+    reference_draws: torch.Tensor | None = None
 
 
 def _reference_distances(model, filters: dict, reference: str, generator: torch.Generator, cap: int):
@@ -244,7 +246,8 @@ class FilterLoop:
     def __init__(self, model: StateSpaceModel, sim: Simulation, filters: dict[str, SequentialFilter],
                  generators: dict[str, torch.Generator] | None = None, prior_seed: int = 0,
                  snapshot_ticks: list[int] | None = None, desc: str = "filter",
-                 reference: str | None = None, reference_ticks: list[int] = (), reference_particles: int = 4000):
+                 reference: str | None = None, reference_ticks: list[int] = (), reference_particles: int = 4000,
+                 record_reference: bool = False):
         for name, f in filters.items():
             why = f.supports(model)
             if why:
@@ -271,6 +274,15 @@ class FilterLoop:
         self.calib: dict[str, dict[str, list]] = {k: {} for k in filters}
         self.ref_ed: dict = {}
         self.ref_floor: dict = {}
+        # the reference's draws at every tick, for a later run to replay (its own generator: the scores'
+        # draws stay those of a run that records nothing)
+        self.record_gen = torch.Generator().manual_seed(int(prior_seed) + 3)
+        self.recorded = [self._reference_draws()] if record_reference and reference is not None else None
+
+    def _reference_draws(self) -> torch.Tensor:
+        """What a replay of the reference needs at this tick: its draws, at most ``reference_particles``."""
+        return self.filters[self.reference].posterior_draws(self.reference_particles,
+                                                          self.record_gen).detach().cpu().clone()
 
     def state_dict(self) -> dict:
         """The loop after its last whole tick, copied."""
@@ -281,7 +293,9 @@ class FilterLoop:
                 "calib": {k: {e: list(v) for e, v in c.items()} for k, c in self.calib.items()},
                 "calib_gen": self.calib_gen.get_state(),
                 "ref_ed": copy.deepcopy(self.ref_ed), "ref_floor": copy.deepcopy(self.ref_floor),
-                "ref_gen": self.ref_gen.get_state(), "seconds": dict(self.seconds)}
+                "ref_gen": self.ref_gen.get_state(), "seconds": dict(self.seconds),
+                "recorded": None if self.recorded is None else list(self.recorded),
+                "record_gen": self.record_gen.get_state()}
 
     def load_state_dict(self, state: dict) -> None:
         self.tick = int(state["tick"])
@@ -295,6 +309,9 @@ class FilterLoop:
         self.ref_ed, self.ref_floor = copy.deepcopy(state["ref_ed"]), copy.deepcopy(state["ref_floor"])
         self.ref_gen.set_state(state["ref_gen"])
         self.seconds = dict(state["seconds"])
+        if self.recorded is not None:
+            self.recorded = list(state["recorded"])
+            self.record_gen.set_state(state["record_gen"])
 
     def run(self) -> "FilterRun":
         """The ticks after :attr:`tick`, to the end; a stop raises :class:`LoopInterrupted` with the
@@ -322,7 +339,8 @@ class FilterLoop:
                          snapshot_ticks=self.snap, seconds=self.seconds,
                          diagnostics={k: {**f.diagnostics, "costs": dict(f.costs)} for k, f in filters.items()},
                          calibration={k: {c: torch.stack(v, 1) for c, v in cs.items()} for k, cs in self.calib.items()},
-                         reference_ed=self.ref_ed, reference_floor=self.ref_floor)
+                         reference_ed=self.ref_ed, reference_floor=self.ref_floor,
+                         reference_draws=None if self.recorded is None else torch.stack(self.recorded, 1))
 
     def _tick(self, t: int, u, j: int | None) -> None:
         sim, model = self.sim, self.model
@@ -346,6 +364,8 @@ class FilterLoop:
             for name in ed:
                 self.ref_ed.setdefault(name, {})[t] = ed[name]
                 self.ref_floor.setdefault(name, {})[t] = floor[name]
+        if self.recorded is not None:
+            self.recorded.append(self._reference_draws())
 
 
 def run_filters(model: StateSpaceModel, sim: Simulation, filters: dict[str, SequentialFilter],
