@@ -51,7 +51,8 @@ def help_rows() -> list[tuple[str, list[tuple[str, str, str]]]]:
 
 def load_reference(value: str) -> dict:
     """The reference record of ``filter.reference_from``: a run folder's reference.pt, or that file."""
-    import torch
+    from otm.errors import CheckpointError
+    from otm.transport.checkpoint import load_checkpoint
 
     path = Path(value)
     path = path / REFERENCE if path.is_dir() else path
@@ -59,10 +60,9 @@ def load_reference(value: str) -> dict:
         raise ConfigError(f"filter.reference_from={value}: no {REFERENCE} there (a finished dynamic run whose "
                           f"reference filter carries particles writes one)")
     try:
-        return torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:   # a truncated or foreign file
-        why = (str(e).strip().splitlines() or [type(e).__name__])[0]
-        raise ConfigError(f"filter.reference_from={value}: {path} is not a reference record ({why})") from None
+        return load_checkpoint(path)
+    except CheckpointError as e:   # a truncated or foreign file
+        raise ConfigError(f"filter.reference_from={value}: not a reference record ({e})") from None
 
 
 def prepare(settings: FilterConfig):
@@ -107,9 +107,9 @@ def execute(prepared, run: RunDir, resume: bool = False) -> dict:
     result = run_dynamic(setup, run.checkpoint, resume, replay)
     np.savez(run.file("trajectories.npz"), **result.arrays)
     if result.reference_record is not None:
-        import torch
+        from otm.transport.checkpoint import save_checkpoint
 
-        torch.save(result.reference_record, run.file(REFERENCE))
+        save_checkpoint(run.file(REFERENCE), result.reference_record)
     run.file("rmse.md").write_text(rmse_table(result.numbers, setup.model.error_labels))
     if cfg.figures:
         title = title or cfg.model.name
