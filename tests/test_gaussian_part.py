@@ -113,11 +113,21 @@ def test_the_field_moves_points_exactly_to_the_chart_map_on_a_group():
     with torch.no_grad():
         for net in (phi, field):
             net.body.weights[-1].normal_(generator=g)
+    hidden = [w.detach().clone() for w in field.body.weights[:-1]]
     with torch.no_grad():
         assert float((field(x, y) - field.gaussian_field(x, y)).abs().amin(-1).amax()) > 1e-3
-        field.drop_correction(torch.tensor([True, False]))
+        field.drop_correction(torch.tensor([True, False]), G().manual_seed(5))
         diff = (field(x, y) - field.gaussian_field(x, y)).abs().amax((-1, -2))
     assert float(diff[0]) == 0.0 and float(diff[1]) > 1e-3
+    # the dropped run's whole network is drawn afresh (a lost game's hidden layers are not kept), the
+    # other run's is untouched, and the same generator draws the same network
+    for before, after in zip(hidden, field.body.weights[:-1]):
+        assert not torch.equal(before[0], after[0]) and torch.equal(before[1], after[1])
+        bound = 1.0 / before.shape[1] ** 0.5
+        assert float(after[0].detach().abs().max()) <= bound
+    again = [w.detach().clone() for w in field.body.weights[:-1]]
+    field.drop_correction(torch.tensor([True, False]), G().manual_seed(5))
+    assert all(torch.equal(a, w) for a, w in zip(again, field.body.weights[:-1]))
 
 
 def test_batched_energy_distances_agree_with_the_single_run_metric():

@@ -304,8 +304,8 @@ class OTFilter(ParticleFilter):
         permuted; the energy distance between the pushed independent pairs (T(x, y~), y~) and the joint
         pairs, on standardised [embed(x), y], for the map with and without the network. A run whose
         network does worse (an unconverged or diverged max-min game, or a reused correction that no
-        longer fits) gets its correction zeroed, in phi too, so the next update warm-starts that run
-        from the Gaussian saddle point.
+        longer fits) gets a fresh network with a zero output, in phi too, so the next update warm-starts
+        that run from the Gaussian saddle point.
         """
         model, m, dev = self.model, self.model.manifold, self.device
         if x.shape[1] > CHECK_PAIRS:
@@ -330,7 +330,7 @@ class OTFilter(ParticleFilter):
             worse = energy_distance_gaps(features(pushed), features(gauss), target) > 0
         if bool(worse.any()):
             for net in {*networks, self.phi, self.field}:
-                net.drop_correction(worse)
+                net.drop_correction(worse, generator)
         self.dropped += int(worse.sum())
         self.checked += int(worse.numel())
 

@@ -119,11 +119,12 @@ class _ManifoldNet(nn.Module):
         self.aff_scale.copy_((cov.diagonal(dim1=-2, dim2=-1).mean(-1)).to(self.aff_scale))  # the mean eigenvalue
 
     @torch.no_grad()
-    def drop_correction(self, runs: torch.Tensor) -> None:
-        """Zero the output layer of the stacked runs selected by the bool mask ``runs``: their network
-        adds nothing, and those runs' map is the Gaussian part alone."""
-        self.body.weights[-1][runs] = 0.0
-        self.body.biases[-1][runs] = 0.0
+    def drop_correction(self, runs: torch.Tensor, generator: torch.Generator | None = None) -> None:
+        """Re-initialise the network of the stacked runs selected by the bool mask ``runs``, its output
+        layer zero: their network adds nothing, and those runs' map is the Gaussian part alone."""
+        # the whole network, not only its output layer: a warm start from the hidden layers of a lost
+        # max-min game trained corrections far worse than the Gaussian map (docs/guide.md, gaussian_part)
+        self.body.reset_runs(runs, generator)
 
     def chart_terms(self, z: torch.Tensor, y: torch.Tensor) -> dict[str, torch.Tensor]:
         """The Gaussian part at points z and observations y, broadcast to z's leading dims: the base,

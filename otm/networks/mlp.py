@@ -60,6 +60,18 @@ class ResidualMLP(nn.Module):
                 self.weights[-1].zero_()
                 self.biases[-1].zero_()
 
+    @torch.no_grad()
+    def reset_runs(self, runs: torch.Tensor, generator: torch.Generator | None = None) -> None:
+        """Re-initialise the stacked runs selected by the bool mask ``runs`` as at construction, with the
+        output layer zero (those runs' network then adds nothing); ``generator`` (CPU) draws the weights."""
+        for w, b in self.layers()[:-1]:
+            bound = 1.0 / math.sqrt(w.shape[1])
+            for t in (w, b):
+                fresh = torch.empty(t[runs].shape, dtype=t.dtype).uniform_(-bound, bound, generator=generator)
+                t[runs] = fresh.to(t.device)
+        self.weights[-1][runs] = 0.0
+        self.biases[-1][runs] = 0.0
+
     def layers(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
         """(weight (runs, fan_in, fan_out), bias (runs, 1, fan_out)) of every layer, input to output."""
         return list(zip(self.weights, self.biases))
