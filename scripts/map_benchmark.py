@@ -30,7 +30,10 @@ import time
 from datetime import datetime
 from pathlib import Path
 
+import numpy as np
 import torch
+
+from protocol import cell, interval
 
 from otm.transport import exact_solvers as exact_ot
 from otm.api import fit_transport
@@ -131,6 +134,16 @@ with the wrong shift (tests/test_known_maps.py). Var(Q) = E d(Y, Y')^2 / 2: on S
 elsewhere on 2^21 independent pairs."""
 
 
+#: what the over-seeds table says (the page's text)
+OVER_SEEDS_TEXT = """\
+Each seed draws its own training samples, so the bars above compare two estimates from the same samples once.
+On a jump or contract case a map's UVP is mostly the mass it sends to the wrong side of the split, and the split
+is known from n samples only to about n^-1/2 in mass, for every estimator: on a seed where the semi-discrete
+map's split happens to land nearer, it wins. The table gives each case's mean over its seeds, the mean paired
+difference (learned minus semi-discrete, the same samples on each seed), each with its 95% bootstrap interval
+over the seeds, and the seeds on which the learned map scored at most the semi-discrete map's UVP."""
+
+
 def _fmt(v, digits):
     return "–" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{digits}f}"
 
@@ -189,6 +202,27 @@ def bars(results: list[dict]) -> str:
         for bar, value, limit in rows:
             lines.append(f"| {name} | {bar} | {value:.3f} | {limit:.3f} | {'yes' if value <= limit else '**no**'} |")
     return "\n".join(lines)
+
+
+def over_seeds(results: list[dict]) -> str:
+    """Per case run on several seeds: the learned map's and the semi-discrete map's mean UVP, the mean of
+    their paired difference (each seed's same training samples), each with its 95% bootstrap interval
+    over the seeds, and on how many seeds the learned map's UVP was at most the semi-discrete map's."""
+    by_case: dict[str, list[dict]] = {}
+    for r in results:
+        if {"gradient", "semi_discrete"} <= set(r["maps"]):
+            by_case.setdefault(r["case"], []).append(r)
+    lines = ["| case | seeds | learned UVP | semi_discrete UVP | learned - semi_discrete | seeds learned <= "
+             "semi_discrete |", "|---|---|---|---|---|---|"]
+    for case, runs in by_case.items():
+        if len(runs) < 2:
+            continue
+        learned = np.array([r["maps"]["gradient"]["uvp"] for r in runs])
+        semi = np.array([r["maps"]["semi_discrete"]["uvp"] for r in runs])
+        seeds = ", ".join(str(r["seed"]) for r in runs)
+        lines.append(f"| {case} | {seeds} | {cell(interval(learned))} | {cell(interval(semi))} | "
+                     f"{cell(interval(learned - semi))} | {int((learned <= semi).sum())} of {len(runs)} |")
+    return "\n".join(lines) if len(lines) > 2 else ""
 
 
 def _commit() -> str:
@@ -262,6 +296,10 @@ def main() -> None:
     print(text)
     print()
     print(bars(results))
+    seeds_text = over_seeds(results)
+    if seeds_text:
+        print()
+        print(seeds_text)
     if args.docs:
         argv = sys.argv[1:]
         if "--json" in argv:  # where this run kept its raw results is not part of the command
@@ -279,6 +317,8 @@ def main() -> None:
                 f"{train_min:.0f} min in all.", "", __doc__.split("\n\n", 1)[1].strip(), "",
                 "## The cases", "", CASES_TEXT, "", case_table(results), "", "## The maps", "", text, "",
                 "## The bars", "", bars(results), ""]
+        if seeds_text:
+            page += ["### Over seeds", "", OVER_SEEDS_TEXT, "", seeds_text, ""]
         args.docs.write_text("\n".join(page))
 
 

@@ -251,3 +251,23 @@ def test_the_map_benchmark_script_scores_every_map_and_reuses_its_results(tmp_pa
     assert again.returncode == 0 and "the result in" in again.stderr and "trained to" not in again.stderr
     assert "1 of the 1 results were taken from earlier runs" in (tmp_path / "page.md").read_text()
     assert len((tmp_path / "r.jsonl").read_text().splitlines()) == 1
+
+
+def test_the_map_benchmark_summarises_a_case_over_its_seeds():
+    """The over-seeds table: each case's mean UVPs, the paired difference and the seeds the learned map won."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from map_benchmark import over_seeds
+
+    def result(case, seed, learned, semi):
+        return {"case": case, "seed": seed, "maps": {"gradient": {"uvp": learned}, "semi_discrete": {"uvp": semi}}}
+
+    rows = over_seeds([result("a", 0, 6.0, 20.0), result("a", 1, 8.0, 4.0), result("b", 0, 1.0, 2.0)])
+    lines = rows.splitlines()
+    assert len(lines) == 3        # case b has one seed: no row
+    row = lines[2]
+    assert row.startswith("| a | 0, 1 | 7.000 [") and "| 12.000 [" in row and "| -5.000 [" in row
+    assert row.endswith("| 1 of 2 |")
+    assert over_seeds([result("b", 0, 1.0, 2.0)]) == ""
