@@ -292,8 +292,12 @@ class OTFilter(ParticleFilter):
             # update's lr that shakes a fitted map more than one measurement moves it
             opt = replace(opt, lr=self.settings.lr_warm, lr_final=min(opt.lr_final, self.settings.lr_warm))
         seed = int(torch.randint(2 ** 31, (), generator=g))
-        trainer = Trainer(self.model.manifold, self.phi, self.field, opt, seed=seed, device=dev, compile=self.compile)
+        if self.compile and self.updates == 0:
+            log.info("OT filter: training steps through torch.compile (the first update compiles; inductor "
+                     "caches on disk)")
         with quiet("otm.transport.trainer"):
+            trainer = Trainer(self.model.manifold, self.phi, self.field, opt, seed=seed, device=dev,
+                              compile=self.compile)
             trainer.fit(data, progress=False)
         return trainer.eval_networks
 
