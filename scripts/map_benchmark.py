@@ -24,6 +24,7 @@ import argparse
 import json
 import logging
 import math
+import shlex
 import subprocess
 import sys
 import time
@@ -269,6 +270,7 @@ def main() -> None:
                          "results already there for the same case, seed, sizes and overrides (default: %(default)s)")
     ap.add_argument("--fresh", action="store_true", help="rerun every case, reusing nothing from --json")
     ap.add_argument("--docs", type=Path, help="write the page (e.g. docs/map-benchmark.md)")
+    ap.add_argument("--title", default="Map error against known optimal maps (L2-UVP)", help="the page's title")
     ap.add_argument("overrides", nargs="*", help="fit_transport keywords after --, as key=value")
     args = ap.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(message)s")
@@ -305,13 +307,13 @@ def main() -> None:
         if "--json" in argv:  # where this run kept its raw results is not part of the command
             i = argv.index("--json")
             argv = argv[:i] + argv[i + 2:]
-        cmd = " ".join(["python scripts/map_benchmark.py", *argv])
+        cmd = " ".join(["python scripts/map_benchmark.py", shlex.join(argv)])
         commits = sorted({r.get("commit", "unrecorded") for r in results})
         train_min = sum(r.get("fit_train_s") or 0.0 for r in results) / 60
         origin = (f"{reused} of the {len(results)} results were taken from earlier runs of the script "
                   f"(`--json`; `--fresh` reruns them); the results' commits: {', '.join(commits)}. "
                   if reused else "")
-        page = ["# Map error against known optimal maps (L2-UVP)", "",
+        page = [f"# {args.title}", "",
                 f"Written by `{cmd}` on {datetime.now():%Y-%m-%d %H:%M}, commit {_commit()}, one torch thread, "
                 f"{(time.perf_counter() - t0) / 60:.1f} min wall. {origin}The learned maps trained "
                 f"{train_min:.0f} min in all.", "", __doc__.split("\n\n", 1)[1].strip(), "",
