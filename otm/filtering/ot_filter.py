@@ -333,7 +333,8 @@ class OTFilter(ParticleFilter):
             target = (target - shift) / scale
             worse = energy_distance_gaps(features(pushed), features(gauss), target) > 0
         if bool(worse.any()):
-            for net in {*networks, self.phi, self.field}:
+            # dict.fromkeys, not a set: the networks draw from the generator in a fixed order
+            for net in dict.fromkeys([*networks, self.phi, self.field]):
                 net.drop_correction(worse, generator)
         self.dropped += int(worse.sum())
         self.checked += int(worse.numel())

@@ -27,6 +27,16 @@ ACTIVATIONS = {
 }
 
 
+@torch.no_grad()
+def _draw_layer(w: torch.Tensor, b: torch.Tensor, runs, generator: torch.Generator | None = None) -> None:
+    """Draw the runs ``runs`` (an index or mask) of one stacked layer as :class:`torch.nn.Linear` does,
+    uniform in +-1/sqrt(fan_in), on the CPU from ``generator`` (None: torch's global one)."""
+    bound = 1.0 / math.sqrt(w.shape[1])
+    for t in (w, b):
+        fresh = torch.empty(t[runs].shape, dtype=t.dtype).uniform_(-bound, bound, generator=generator)
+        t[runs] = fresh.to(t.device)
+
+
 class ResidualMLP(nn.Module):
     """``runs`` independent MLPs in -> width -> residual blocks (x + W2 act(W1 x)) -> out.
 
@@ -51,9 +61,7 @@ class ResidualMLP(nn.Module):
         self.biases = nn.ParameterList([nn.Parameter(torch.empty(self.runs, 1, o)) for _, o in dims])
         with torch.no_grad():
             for w, b in self.layers():
-                bound = 1.0 / math.sqrt(w.shape[1])
-                w.uniform_(-bound, bound)
-                b.uniform_(-bound, bound)
+                _draw_layer(w, b, slice(None))
             if zero_init:
                 # start from phi = 0, U = 0 (the identity map) instead of a random field the
                 # max-min game must first unlearn
@@ -65,10 +73,7 @@ class ResidualMLP(nn.Module):
         """Re-initialise the stacked runs selected by the bool mask ``runs`` as at construction, with the
         output layer zero (those runs' network then adds nothing); ``generator`` (CPU) draws the weights."""
         for w, b in self.layers()[:-1]:
-            bound = 1.0 / math.sqrt(w.shape[1])
-            for t in (w, b):
-                fresh = torch.empty(t[runs].shape, dtype=t.dtype).uniform_(-bound, bound, generator=generator)
-                t[runs] = fresh.to(t.device)
+            _draw_layer(w, b, runs, generator)
         self.weights[-1][runs] = 0.0
         self.biases[-1][runs] = 0.0
 
