@@ -361,6 +361,11 @@ class FilterSettings:
                                          "share on one side of the measurement (in any component) draws again, "
                                          "keeping the nearest of all its draws, so the map need not extrapolate "
                                          "to a measurement in their tail (at most 32 rounds); 0: never")
+    gate: float = setting(0.0, "dynamic, ot and gaussian: a robust gate for readings with outliers; each "
+                               "measurement component's innovation is clipped at this many robust std (1.4826 x "
+                               "the median absolute deviation of its simulated readings) from their median, and "
+                               "the Gaussian part's gain is fitted on the simulated pairs inside the gate "
+                               "(otm.filtering.gating); 0: no gate")
     steps: int = setting(20, "dynamic: time steps per simulation")
     simulations: int = setting(10, "dynamic: independent simulations averaged for the MSE (the paper's 10)")
     filters: List[str] = setting(["ot", "enkf", "sir"], "dynamic: the filters to run, all on the same runs "
@@ -461,6 +466,7 @@ class FilterSettings:
         check_int(k("reference_moves"), self.reference_moves, 1)
         require(self.reference_from is None or isinstance(self.reference_from, str), k("reference_from"),
                 self.reference_from, "must be null or the path of an earlier run")
+        check_number(k("gate"), self.gate, low=0.0, allowed="must be >= 0 (robust std; 0: no gate)")
         check_number(k("localise_side"), self.localise_side, low=0.0, high=0.5,
                      allowed="must lie in [0, 0.5] (a share of the kept readings; 0: no redraws)")
         check_int(k("iterations_first"), self.iterations_first, 1)

@@ -93,6 +93,8 @@ def test_a_bad_train_value_names_key_value_and_what_is_allowed(change, line):
     ({"model": {"mode": "dynamic"}, "filter": {"abc_smc_keep": 1.0}},
      "filter.abc_smc_keep=1.0: must lie in (0, 1) (the share of the particles a stage keeps)"),
     ({"model": {"mode": "dynamic"}, "filter": {"train_every": 0}}, "filter.train_every=0: must be >= 1"),
+    ({"model": {"mode": "dynamic"}, "filter": {"gate": -1.0}},
+     "filter.gate=-1.0: must be >= 0 (robust std; 0: no gate)"),
     ({"model": {"mode": "dynamic"}, "filter": {"train_every": 3, "warm_start": False}},
      "filter.train_every=3: must be 1 while filter.warm_start=false"),
 ])

@@ -26,6 +26,7 @@ from dataclasses import replace
 import torch
 
 from otm.filtering.conditional import ConditionalMap
+from otm.filtering.gating import ReadingGate
 from otm.filtering.state_space import StateSpaceModel
 from otm.filtering.sequential import ParticleFilter
 from otm.metrics import energy_distance_gaps
@@ -59,23 +60,33 @@ def quiet(name: str):
         logger.setLevel(old)
 
 
-def gaussian_conditional_map(manifold, x: torch.Tensor, y: torch.Tensor):
+def gaussian_conditional_map(manifold, x: torch.Tensor, y: torch.Tensor, weights: torch.Tensor | None = None):
     """The OT map of the Gaussian fit to joint pairs (x, y): per run (base, A, B, y_bar, c, v_bar, P).
 
     In the manifold's chart v = chart_log_base(x) at each run's mean point: the prior N(v_bar, P) goes to the
     Gaussian posterior N(v_bar + B (y - y_bar), P_y), B = C_vy C_yy^-1, P_y = P - B C_yv, by the
     Brenier map v -> A v + B (y - y_bar) + c with A = P^-1/2 (P^1/2 P_y P^1/2)^1/2 P^-1/2 and
-    c = (I - A) v_bar. x (K, N, *point), y (K, N, m), float64 inside.
+    c = (I - A) v_bar. x (K, N, *point), y (K, N, m), float64 inside. ``weights`` (K, N) of 0 and 1 (a
+    :class:`~otm.filtering.gating.ReadingGate`'s): the regression of v on y (B, y_bar and the posterior mean)
+    on the pairs weighted 1 only; the prior N(v_bar, P) stays that of all pairs.
     """
     base = manifold.mean(x)
     v = manifold.chart_log(base.unsqueeze(1).expand_as(x), x).double()
     yd = y.double()
     n, d = v.shape[1], v.shape[-1]
-    vm, ym = v.mean(1), yd.mean(1)
-    dv, dy = v - vm[:, None], yd - ym[:, None]
+    vm = v.mean(1)
+    dv = v - vm[:, None]
     p_vv = dv.transpose(1, 2) @ dv / (n - 1)
-    p_vy = dv.transpose(1, 2) @ dy / (n - 1)
-    p_yy = dy.transpose(1, 2) @ dy / (n - 1)
+    w = torch.ones(v.shape[:2], dtype=torch.float64, device=v.device) if weights is None else weights.to(v)
+    sw = w.sum(1)
+    vw = vm if weights is None else (w[..., None] * v).sum(1) / sw[:, None]
+    ym = yd.mean(1) if weights is None else (w[..., None] * yd).sum(1) / sw[:, None]
+    dvw, dy = (v - vw[:, None]) * w[..., None], yd - ym[:, None]
+    p_vy = dvw.transpose(1, 2) @ dy / (sw - 1)[:, None, None]
+    p_yy = (dy * w[..., None]).transpose(1, 2) @ dy / (sw - 1)[:, None, None]
+    # a component no pair varies (a saturated reading): it carries no information
+    flat = p_yy.diagonal(dim1=-2, dim2=-1) <= 1e-12 * p_yy.diagonal(dim1=-2, dim2=-1).amax(-1, keepdim=True)
+    p_yy = p_yy + torch.diag_embed(flat.double())
     gain = torch.linalg.solve(p_yy, p_vy.transpose(1, 2)).transpose(1, 2)          # (K, d, m)
     eye = torch.eye(d, dtype=torch.float64, device=v.device)
     reg = 1e-9 * p_vv.diagonal(dim1=-2, dim2=-1).mean(-1)[:, None, None] * eye
@@ -84,7 +95,8 @@ def gaussian_conditional_map(manifold, x: torch.Tensor, y: torch.Tensor):
     p_y = 0.5 * (p_y + p_y.transpose(1, 2)) + reg
     half, ihalf = sym_sqrt(p), sym_sqrt(p, inverse=True)
     a = ihalf @ sym_sqrt(half @ p_y @ half) @ ihalf
-    c = ((eye - a) @ vm[..., None]).squeeze(-1)
+    # the posterior mean is v_w + B (y - y_bar): the weighted pairs' regression (v_w = v_bar unweighted)
+    c = ((eye - a) @ vm[..., None]).squeeze(-1) + (vw - vm)
     return base, a, gain, ym, c, vm, p
 
 
@@ -104,7 +116,8 @@ class OTFilter(ParticleFilter):
         super().__init__(particles)
         self.network, self.opt, self.settings = network, optimizer, settings
         self.seed, self.device, self.compile = int(seed), torch.device(device), bool(compile)
-        self.updates = self.dropped = self.checked = self.simulations = self.redrawn = 0
+        self.updates = self.dropped = self.checked = self.simulations = self.redrawn = self.gated_updates = 0
+        self.gate_clipped = 0.0
         self.anchor, self.inputs = None, []
 
     def supports(self, model):
@@ -122,12 +135,13 @@ class OTFilter(ParticleFilter):
         return self.localised or self.settings.fresh_draws
 
     state_keys = (*ParticleFilter.state_keys, "anchor", "inputs", "updates", "dropped", "checked", "simulations",
-                  "redrawn")
+                  "redrawn", "gated_updates", "gate_clipped")
 
     def start(self, model, sim, generator, prior_generator=None):
         super().start(model, sim, generator, prior_generator)
         self.phi = self.field = None
-        self.updates = self.dropped = self.checked = self.simulations = self.redrawn = 0
+        self.updates = self.dropped = self.checked = self.simulations = self.redrawn = self.gated_updates = 0
+        self.gate_clipped = 0.0
         self.anchor, self.inputs = self.x, []
 
     def state_dict(self) -> dict:
@@ -259,8 +273,10 @@ class OTFilter(ParticleFilter):
         # obs_per_particle readings per particle: with one, phi can fit the particular noise draws
         # of the pairs and the map over-contracts the particles
         x, yy, moving, held_out = self.training_pairs(y, g)
+        gate, y = self.gated(x, yy, y)
         if s.gaussian_part:
-            gauss = gaussian_conditional_map(model.manifold, x.to(self.device), yy.to(self.device))
+            gauss = gaussian_conditional_map(model.manifold, x.to(self.device), yy.to(self.device),
+                                             None if gate is None else gate.weights)
             for net in (self.phi, self.field):
                 net.set_affine_part(*gauss)
         if fresh or s.recentre:
@@ -300,6 +316,19 @@ class OTFilter(ParticleFilter):
                               compile=self.compile)
             trainer.fit(data, progress=False)
         return trainer.eval_networks
+
+    def gated(self, x, yy, y):
+        """The update's :class:`~otm.filtering.gating.ReadingGate` (``filter.gate`` > 0) of the training
+        pairs (x, yy), refined on the states' chart coordinates, and the measurement clipped by it;
+        without a gate, None and the measurement as it is."""
+        if not self.settings.gate:
+            return None, y
+        m = self.model.manifold
+        v = m.chart_log(m.mean(x).unsqueeze(1).expand_as(x), x)
+        gate = ReadingGate.fit(yy, self.settings.gate).refine(v, yy)
+        self.gate_clipped += gate.clipped_share(y)
+        self.gated_updates += 1
+        return gate, gate.clip(y)
 
     def check_correction(self, networks, generator, x, y_joint=None) -> None:
         """Keep each run's learned correction only where it beats the Gaussian map alone on held-out pairs.
@@ -347,6 +376,9 @@ class OTFilter(ParticleFilter):
             # pairs that drew again because the observation lay in the tail of the first draws' readings
             out["localise_simulations"] = self.simulations
             out["localise_redrawn"] = self.redrawn
+        if self.gated_updates:
+            # the share of measurement components the reading gate clipped, over updates, runs and components
+            out["gate_clipped"] = self.gate_clipped / self.gated_updates
         if self.checked:
             # the share of (update, run) pairs whose learned correction lost to the Gaussian map
             out["gaussian_kept"] = self.dropped / self.checked
@@ -386,8 +418,10 @@ class GaussianMapFilter(OTFilter):
     def update(self, y):
         g = self._update_generator()
         x, yy, moving, _ = self.training_pairs(y, g)
+        gate, y = self.gated(x, yy, y)
         m = self.model.manifold
-        base, a, gain, ybar, c, _, _ = gaussian_conditional_map(m, x.to(self.device), yy.to(self.device))
+        base, a, gain, ybar, c, _, _ = gaussian_conditional_map(m, x.to(self.device), yy.to(self.device),
+                                                                None if gate is None else gate.weights)
         mv = moving.to(self.device)
         v = m.chart_log(base.unsqueeze(1).expand_as(mv), mv).double()
         dy = y.to(self.device).double().reshape(v.shape[0], 1, -1) - ybar.unsqueeze(1)
