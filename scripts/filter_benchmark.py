@@ -126,8 +126,11 @@ LANDMARKS = Benchmark(
            "group chart, as the OT filter's Gaussian part) and ABC-SMC with an adaptive tolerance, the latter rerun "
            "at the OT filter's wall time and at its model simulations (an ABC-SMC move re-propagates a particle "
            "through the 100 odometry ticks since the last reading: each counts). 20 runs per seed. The OT filter's "
-           "recipe was `se2_localization`'s before that one was amortised (it trains at every update); on "
-           "tuning seed 0 (4 runs) it was checked against two variants: without "
+           "recipe is `se2_localization`'s before that one was amortised (it trains at every update), with a "
+           "robust gate on its Gaussian part (`filter.gate=2`: each reading component's innovation clipped at 2 "
+           "robust std, the gain fitted on the simulated pairs inside the gate), picked with the Gaussian map "
+           "alone on tuning seeds 0-9 (docs/tuning-se2-landmarks.md); the EnKF has no gate. On tuning seed 0 (4 "
+           "runs, before the gate) the recipe was checked against two variants: without "
            "its Gaussian part (9.5 deg, 1.04 m against 8.6 deg, 0.37 m) and with a localised prior "
            "(`filter.localise=0.2`: about 85 s an update, not finished). No exact filter exists: errors are "
            "against the truth; NEES / 3 is 1 for a consistent filter."),

@@ -1,7 +1,8 @@
 # @package _global_
 # The filter recipe of model=se2_landmarks (picked by its name, conf/filter.yaml): se2_localization's OT
 # filter settings, and the likelihood-free baselines (the EnKF on simulated readings, ABC-SMC, and the
-# OT filter's own localised prior alone, abc).
+# OT filter's own localised prior alone, abc). The robust gate of its Gaussian part (spurious returns)
+# was picked on the tuning seeds: docs/tuning-se2-landmarks.md.
 filter:
   particles: 1000
   steps: 4000              # odometry ticks: 40 s at 100 Hz
@@ -12,6 +13,7 @@ filter:
   iterations_first: 200
   recentre: true
   gaussian_part: true
+  gate: 2.0
 optimizer:
   iterations: 50
   batch_size: 64
