@@ -70,7 +70,7 @@ def main() -> None:
     t0 = time.perf_counter()
 
     def one(value: str, seed: int) -> dict:
-        return run_filter([*extra, f"seed={seed}", f"{a.key}={value}"], root / f"{a.key}={value}" / f"seed{seed}")
+        return run_filter([*extra, f"seed={seed}", f"{a.key}={value}"], root / f"{a.key}-{value}" / f"seed{seed}")
 
     jobs = [(v, s) for v in a.values for s in a.seeds]
     runs = dict(zip(jobs, run_jobs(one, jobs, a.jobs)))
