@@ -127,7 +127,7 @@ LANDMARKS = Benchmark(
            "at the OT filter's wall time and at its model simulations (an ABC-SMC move re-propagates a particle "
            "through the 100 odometry ticks since the last reading: each counts). 20 runs per seed. The OT filter's "
            "recipe is `se2_localization`'s before that one was amortised (it trains at every update), with a "
-           "robust gate on its Gaussian part (`filter.gate=2`: each reading component's innovation clipped at 2 "
+           "robust gate on its Gaussian part (`filter.gate=1.5`: each reading component's innovation clipped at 1.5 "
            "robust std, the gain fitted on the simulated pairs inside the gate), picked with the Gaussian map "
            "alone on tuning seeds 0-9 (docs/tuning-se2-landmarks.md); the EnKF has no gate. On tuning seed 0 (4 "
            "runs, before the gate) the recipe was checked against two variants: without "

@@ -13,7 +13,7 @@ filter:
   iterations_first: 200
   recentre: true
   gaussian_part: true
-  gate: 2.0
+  gate: 1.5
 optimizer:
   iterations: 50
   batch_size: 64
