@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
 .DEFAULT_GOAL := help
-.PHONY: help install train filter test test-fast bench accuracy map-benchmark filter-accuracy filter-seeds scaling-filter localization likelihood-free filter-budget update-cost reproduce reproduce-quick config-reference clean
+.PHONY: help install train filter test test-fast bench accuracy map-benchmark filter-accuracy filter-seeds scaling-filter localization likelihood-free tuning filter-budget update-cost reproduce reproduce-quick config-reference clean
 
 help:  ## list the targets
 	@grep -E '^[a-zA-Z_-]+:.*## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*## "}; {printf "  make %-16s %s\n", $$1, $$2}'
@@ -53,6 +53,11 @@ scaling-filter: $(STAMP)  ## docs/scaling-filter.md: T^d, d = 1..16 and a couple
 
 localization: $(STAMP)  ## docs/localization.md: SE(2) localization, N = 100 and 1000, under the evaluation protocol
 	$(BIN)/python scripts/filter_benchmark.py localization --docs docs/localization.md $(ARGS)
+
+tuning: $(STAMP)  ## docs/tuning-*.md: settings the recipes took, picked on the tuning seeds (se2_landmarks' filter.gate)
+	$(BIN)/python scripts/tune_filter.py --key filter.gate --values 0 1 1.5 2 3 --rank position \
+		--docs docs/tuning-se2-landmarks.md $(ARGS) -- model=se2_landmarks 'filter.filters=[gaussian]' \
+		filter.simulations=20
 
 likelihood-free: $(STAMP)  ## docs/likelihood-free*.md: SE(2) landmarks, the coupled T^8 and SO(3) with a symmetric marker, from a reading simulator alone
 	$(BIN)/python scripts/filter_benchmark.py landmarks --docs docs/likelihood-free.md $(ARGS)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -67,7 +68,7 @@ def main() -> None:
                  f"(the evaluation seeds {EVALUATION_SEEDS[0]}-{EVALUATION_SEEDS[-1]} are reported, never tuned on)")
     root = a.out or Path("outputs/tuning") / time.strftime("%Y-%m-%d_%H-%M-%S")
     root.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
+    t0, started = time.perf_counter(), time.time()
 
     def one(value: str, seed: int) -> dict:
         return run_filter([*extra, f"seed={seed}", f"{a.key}={value}"], root / f"{a.key}-{value}" / f"seed{seed}")
@@ -84,16 +85,20 @@ def main() -> None:
         ap.error(f"--rank {a.rank}: the model's errors are {errors}")
     lines, payload, best = tune_table(runs, a.values, a.seeds, filt, errors, a.rank)
     cmd = ("python scripts/tune_filter.py --key " + a.key + " --values " + " ".join(a.values) + f" --rank {a.rank}"
-           + (f" --seeds {' '.join(map(str, a.seeds))}" if a.seeds != TUNING_SEEDS else "") + " -- " + " ".join(extra))
+           + (f" --seeds {' '.join(map(str, a.seeds))}" if a.seeds != TUNING_SEEDS else "") + " -- " + shlex.join(extra))
+    files = [root / f"{a.key}-{v}" / f"seed{s}" / "metrics.json" for v, s in jobs]
+    reused = sum(f.is_file() and f.stat().st_mtime < started for f in files)
     md = "\n".join([f"`{a.key}` picked by the lowest pooled {a.rank} RMSE of {FILTER_LABELS.get(filt, filt)}: "
                     f"**{best}**.", "", *lines, "",
                     f"Every cell: the RMS over the simulations of tuning seeds {a.seeds} [95% bootstrap interval], "
-                    f"or each seed's RMS in seed order; runs in {root}.", ""])
+                    f"or each seed's RMS in seed order; runs in {root}"
+                    + (f"; {reused} of its {len(jobs)} runs were finished by earlier invocations and reused"
+                       if reused else "") + ".", ""])
     (root / "tuning.json").write_text(json.dumps({"key": a.key, "best": best, "values": payload, "overrides": extra},
                                                  indent=1))
     print(md)
     if a.docs:
-        intro = (f"`{' '.join(extra)}` with `{a.key}` set to each of {', '.join(a.values)}, on the tuning seeds "
+        intro = (f"`{shlex.join(extra)}` with `{a.key}` set to each of {', '.join(a.values)}, on the tuning seeds "
                  f"(no benchmark page reports them).")
         write_docs_page(a.docs, f"Tuning {a.key}", intro, md, cmd, time.perf_counter() - t0)
 
