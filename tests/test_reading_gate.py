@@ -96,3 +96,29 @@ def test_the_gate_keeps_the_gaussian_map_filter_on_track_through_spurious_detect
     clipped = run_filters(model, sim, filters).diagnostics["ot"]["gate_clipped"]
     # two detections of two coordinates each, 30% of them spurious: some are clipped, most not
     assert 0.0 < clipped < 0.5, clipped
+
+
+def test_a_clipped_component_contracts_the_particles_by_its_huber_weight_only():
+    # one component 50 robust std out: its innovation is clipped and its noise variance counts R^2 / w,
+    # w = 4 / |z|, in the posterior covariance, which is then that of the Kalman update with that noise
+    g = G().manual_seed(2)
+    x, y, _ = contaminated_pairs(20000, 0.1, g)
+    gate = ReadingGate.fit(y, threshold=4.0).refine(x, y)
+    torch.testing.assert_close(gate.noise, torch.full_like(gate.noise, R), rtol=0.1, atol=0)
+    y_obs = gate.centre.clone()
+    y_obs[:, 2] += 50 * gate.scale[:, 2]
+    extra = gate.extra_noise(y_obs)
+    assert torch.all(extra[:, :2] == 0)
+    m = Euclidean(2)
+    base, a, gain, ybar, c, vbar, p = gaussian_conditional_map(m, x, y, gate.weights, extra)
+    moved = x @ a.transpose(1, 2) + (gate.clip(y_obs) - ybar)[:, None] @ gain.transpose(1, 2) + c[:, None]
+    k_clean, cov_clean = kalman([0, 1, 2])
+    for run in range(2):
+        w = 4.0 / 50
+        s = H @ P @ H.T + torch.diag(torch.tensor([R ** 2, R ** 2, R ** 2 / w], dtype=torch.float64))
+        cov = P - P @ H.T @ torch.linalg.solve(s, H @ P)
+        d = moved[run] - moved[run].mean(0)
+        torch.testing.assert_close(d.T @ d / (d.shape[0] - 1), cov, rtol=0, atol=0.02)
+        assert torch.trace(cov) > 1.3 * torch.trace(cov_clean)
+        # the mean is the clean gain times the clipped innovation, as without the extra noise
+        torch.testing.assert_close(moved[run].mean(0), k_clean @ gate.clip(y_obs)[run], rtol=0, atol=0.05)

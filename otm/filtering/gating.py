@@ -8,6 +8,10 @@ their median absolute deviation, which the outliers among them do not inflate);
 
 * the measurement's innovation is clipped, component by component, at ``threshold`` scales from the
   median, so a spurious return moves the particles by at most the gain times that;
+* the particles' spread contracts only by what the clipped measurement still carries: a component z
+  robust std from the median has the Huber weight w = min(1, threshold / |z|), and its noise variance
+  (the readings' residual about a linear fit on the states, from :meth:`ReadingGate.refine`) counts as
+  that over w in the posterior covariance, so a spurious return does not make the filter confident;
 * the moments that set the gain are those of the simulated pairs whose components all lie within
   ``threshold`` scales (the pairs with a spurious reading are trimmed from them), and, with
   :meth:`ReadingGate.refine`, within ``threshold`` robust std of a linear regression of the readings on
@@ -33,12 +37,14 @@ MIN_INSIDE = 10
 @dataclass
 class ReadingGate:
     """Per run: the simulated readings' medians and robust std (K, m), the pairs inside the gate (K, N),
-    and the gate's half-width in robust std."""
+    the gate's half-width in robust std, and (after :meth:`refine`) the readings' robust noise std about
+    their linear fit on the states (K, m)."""
 
     centre: torch.Tensor
     scale: torch.Tensor
     inside: torch.Tensor
     threshold: float
+    noise: torch.Tensor | None = None
 
     @classmethod
     def fit(cls, y_sim: torch.Tensor, threshold: float) -> "ReadingGate":
@@ -67,14 +73,25 @@ class ReadingGate:
         res = (dy - dv @ coef).abs()
         inside = self.inside.to(v.device)
         scale = MAD_TO_STD * torch.where(inside[..., None], res, torch.nan).nanmedian(1).values
-        inside = inside & (res <= self.threshold * scale.clamp_min(1e-12)[:, None]).all(-1)
+        scale = scale.clamp_min(1e-12)
+        inside = inside & (res <= self.threshold * scale[:, None]).all(-1)
         return ReadingGate(centre=self.centre, scale=self.scale, inside=_enough(inside, y_sim.shape[-1]).to(
-            self.inside.device), threshold=self.threshold)
+            self.inside.device), threshold=self.threshold, noise=scale.to(self.scale.device))
 
     def clip(self, y: torch.Tensor) -> torch.Tensor:
         """The measurement (K, m) with each component clipped to within ``threshold`` robust std of its median."""
         centre, half = self.centre.to(y), self.threshold * self.scale.to(y)
         return torch.minimum(torch.maximum(y, centre - half), centre + half)
+
+    def extra_noise(self, y: torch.Tensor) -> torch.Tensor:
+        """The variance (K, m) each measurement component's noise gains in the posterior covariance:
+        noise^2 (1 / w - 1) at its Huber weight w = min(1, threshold / |z|), z its robust std from the
+        median (0 inside the gate; without :meth:`refine` the readings' whole robust std stands for the noise)."""
+        yd = y.double().to(self.centre.device)
+        z = (yd - self.centre).abs() / self.scale
+        w = (self.threshold / z.clamp_min(1e-300)).clamp(max=1.0)
+        noise = self.scale if self.noise is None else self.noise
+        return noise ** 2 * (1.0 / w - 1.0)
 
     def clipped_share(self, y: torch.Tensor) -> float:
         """The share of the measurement's components (K, m) that :meth:`clip` moves."""
