@@ -59,15 +59,18 @@ def test_the_gated_gaussian_map_is_the_kalman_update_of_the_clean_pairs():
     g = G().manual_seed(1)
     x, y, _ = contaminated_pairs(20000, 0.1, g)
     y_obs = torch.tensor([[0.5, 1.0, 0.2], [0.2, 0.3, -0.4]], dtype=torch.float64)
-    gate = ReadingGate.fit(y, threshold=4.0).refine(x, y)
     m = Euclidean(2)
-    base, a, gain, ybar, c, vbar, p = gaussian_conditional_map(m, x, y, gate.weights)
-    moved = x @ a.transpose(1, 2) + (gate.clip(y_obs) - ybar)[:, None] @ gain.transpose(1, 2) + c[:, None]
     k, cov = kalman([0, 1, 2])
-    for run in range(2):
-        torch.testing.assert_close(moved[run].mean(0), k @ y_obs[run], rtol=0, atol=0.03)
-        d = moved[run] - moved[run].mean(0)
-        torch.testing.assert_close(d.T @ d / (d.shape[0] - 1), cov, rtol=0, atol=0.02)
+    # a narrow clip (1.5 std, which these readings stay within) trims no clean pair from the gain's fit
+    for threshold in (4.0, 1.5):
+        gate = ReadingGate.fit(y, threshold=threshold).refine(x, y)
+        assert torch.equal(gate.clip(y_obs), y_obs)
+        base, a, gain, ybar, c, vbar, p = gaussian_conditional_map(m, x, y, gate.weights, gate.extra_noise(y_obs))
+        moved = x @ a.transpose(1, 2) + (y_obs - ybar)[:, None] @ gain.transpose(1, 2) + c[:, None]
+        for run in range(2):
+            torch.testing.assert_close(moved[run].mean(0), k @ y_obs[run], rtol=0, atol=0.03)
+            d = moved[run] - moved[run].mean(0)
+            torch.testing.assert_close(d.T @ d / (d.shape[0] - 1), cov, rtol=0, atol=0.02)
     # without the gate the spurious readings shrink the gain: the posterior mean falls short of Kalman's
     _, a0, gain0, ybar0, c0, _, _ = gaussian_conditional_map(m, x, y)
     assert (gain0 - k).abs().max() > 0.2, gain0

@@ -13,9 +13,12 @@ their median absolute deviation, which the outliers among them do not inflate);
   (the readings' residual about a linear fit on the states, from :meth:`ReadingGate.refine`) counts as
   that over w in the posterior covariance, so a spurious return does not make the filter confident;
 * the moments that set the gain are those of the simulated pairs whose components all lie within
-  ``threshold`` scales (the pairs with a spurious reading are trimmed from them), and, with
-  :meth:`ReadingGate.refine`, within ``threshold`` robust std of a linear regression of the readings on
-  the states fitted on those pairs (a spurious reading that fell inside the gate lies off it).
+  ``TRIM_STD`` scales (or ``threshold``, if wider: the pairs with a spurious reading are trimmed from
+  them), and, with :meth:`ReadingGate.refine`, within as many robust std of a linear regression of the
+  readings on the states fitted on those pairs (a spurious reading that fell inside lies off it). The
+  trim is wide so that it leaves the clean pairs whole: trimmed at a clip of 1.5 std, their truncated
+  spread shrank the moments, the gain came out too large and the posterior too narrow (on
+  `se2_landmarks` the gated Gaussian map's NEES was 10 on every tuning seed, 18 at a clip of 1).
 
 A measurement component is clipped rather than left out: a filter that has lost track sees every reading
 far from its simulated ones, and leaving them out would keep it lost (on `se2_landmarks` it did), while a
@@ -30,6 +33,8 @@ import torch
 
 #: the median absolute deviation times this is the standard deviation of a normal sample
 MAD_TO_STD = 1.4826
+#: simulated pairs with a component further than this many robust std out are trimmed from the gain's fit
+TRIM_STD = 4.0
 #: a run with fewer pairs inside the gate than this plus the reading's dimension fits on all its pairs
 MIN_INSIDE = 10
 
@@ -54,13 +59,14 @@ class ReadingGate:
         scale = MAD_TO_STD * (ys - centre[:, None]).abs().median(1).values
         # a component whose simulations hardly vary (a saturated reading): its spread over all of them
         scale = torch.where(scale > 0, scale, ys.std(1)).clamp_min(1e-12)
-        inside = ((ys - centre[:, None]).abs() <= threshold * scale[:, None]).all(-1)
+        inside = ((ys - centre[:, None]).abs() <= max(threshold, TRIM_STD) * scale[:, None]).all(-1)
         return cls(centre=centre, scale=scale, inside=_enough(inside, ys.shape[-1]), threshold=float(threshold))
 
     def refine(self, v: torch.Tensor, y_sim: torch.Tensor) -> "ReadingGate":
         """The gate with its pairs trimmed again: the readings y_sim (K, N, m) regressed linearly on the
         states' coordinates v (K, N, d) over the pairs inside, and a pair kept inside only while each
-        component's residual lies within ``threshold`` robust std (over those pairs) of the fit."""
+        component's residual lies within ``TRIM_STD`` (or ``threshold``) robust std (over those pairs) of
+        the fit."""
         w = self.weights.to(v.device)[..., None]
         vd, yd = v.double(), y_sim.double()
         sw = w.sum(1, keepdim=True)
@@ -74,7 +80,7 @@ class ReadingGate:
         inside = self.inside.to(v.device)
         scale = MAD_TO_STD * torch.where(inside[..., None], res, torch.nan).nanmedian(1).values
         scale = scale.clamp_min(1e-12)
-        inside = inside & (res <= self.threshold * scale[:, None]).all(-1)
+        inside = inside & (res <= max(self.threshold, TRIM_STD) * scale[:, None]).all(-1)
         return ReadingGate(centre=self.centre, scale=self.scale, inside=_enough(inside, y_sim.shape[-1]).to(
             self.inside.device), threshold=self.threshold, noise=scale.to(self.scale.device))
 
