@@ -363,10 +363,9 @@ class FilterSettings:
                                          "to a measurement in their tail (at most 32 rounds); 0: never")
     gate: float = setting(0.0, "dynamic, ot and gaussian: a robust gate for readings with outliers; each "
                                "measurement component's innovation is clipped at this many robust std (1.4826 x "
-                               "the median absolute deviation of its simulated readings) from their median, "
-                               "the Gaussian part's gain is fitted on the simulated pairs inside the gate, and a "
-                               "clipped component's noise counts over its Huber weight in the posterior "
-                               "covariance (otm.filtering.gating); 0: no gate")
+                               "the median absolute deviation of its simulated readings) from their median, and "
+                               "the Gaussian part's gain is fitted on the simulated pairs inside the gate "
+                               "(otm.filtering.gating); 0: no gate")
     steps: int = setting(20, "dynamic: time steps per simulation")
     simulations: int = setting(10, "dynamic: independent simulations averaged for the MSE (the paper's 10)")
     filters: List[str] = setting(["ot", "enkf", "sir"], "dynamic: the filters to run, all on the same runs "

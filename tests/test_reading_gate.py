@@ -59,18 +59,15 @@ def test_the_gated_gaussian_map_is_the_kalman_update_of_the_clean_pairs():
     g = G().manual_seed(1)
     x, y, _ = contaminated_pairs(20000, 0.1, g)
     y_obs = torch.tensor([[0.5, 1.0, 0.2], [0.2, 0.3, -0.4]], dtype=torch.float64)
+    gate = ReadingGate.fit(y, threshold=4.0).refine(x, y)
     m = Euclidean(2)
+    base, a, gain, ybar, c, vbar, p = gaussian_conditional_map(m, x, y, gate.weights)
+    moved = x @ a.transpose(1, 2) + (gate.clip(y_obs) - ybar)[:, None] @ gain.transpose(1, 2) + c[:, None]
     k, cov = kalman([0, 1, 2])
-    # a narrow clip (1.5 std, which these readings stay within) trims no clean pair from the gain's fit
-    for threshold in (4.0, 1.5):
-        gate = ReadingGate.fit(y, threshold=threshold).refine(x, y)
-        assert torch.equal(gate.clip(y_obs), y_obs)
-        base, a, gain, ybar, c, vbar, p = gaussian_conditional_map(m, x, y, gate.weights, gate.extra_noise(y_obs))
-        moved = x @ a.transpose(1, 2) + (y_obs - ybar)[:, None] @ gain.transpose(1, 2) + c[:, None]
-        for run in range(2):
-            torch.testing.assert_close(moved[run].mean(0), k @ y_obs[run], rtol=0, atol=0.03)
-            d = moved[run] - moved[run].mean(0)
-            torch.testing.assert_close(d.T @ d / (d.shape[0] - 1), cov, rtol=0, atol=0.02)
+    for run in range(2):
+        torch.testing.assert_close(moved[run].mean(0), k @ y_obs[run], rtol=0, atol=0.03)
+        d = moved[run] - moved[run].mean(0)
+        torch.testing.assert_close(d.T @ d / (d.shape[0] - 1), cov, rtol=0, atol=0.02)
     # without the gate the spurious readings shrink the gain: the posterior mean falls short of Kalman's
     _, a0, gain0, ybar0, c0, _, _ = gaussian_conditional_map(m, x, y)
     assert (gain0 - k).abs().max() > 0.2, gain0
@@ -99,29 +96,3 @@ def test_the_gate_keeps_the_gaussian_map_filter_on_track_through_spurious_detect
     clipped = run_filters(model, sim, filters).diagnostics["ot"]["gate_clipped"]
     # two detections of two coordinates each, 30% of them spurious: some are clipped, most not
     assert 0.0 < clipped < 0.5, clipped
-
-
-def test_a_clipped_component_contracts_the_particles_by_its_huber_weight_only():
-    # one component 50 robust std out: its innovation is clipped and its noise variance counts R^2 / w,
-    # w = 4 / |z|, in the posterior covariance, which is then that of the Kalman update with that noise
-    g = G().manual_seed(2)
-    x, y, _ = contaminated_pairs(20000, 0.1, g)
-    gate = ReadingGate.fit(y, threshold=4.0).refine(x, y)
-    torch.testing.assert_close(gate.noise, torch.full_like(gate.noise, R), rtol=0.1, atol=0)
-    y_obs = gate.centre.clone()
-    y_obs[:, 2] += 50 * gate.scale[:, 2]
-    extra = gate.extra_noise(y_obs)
-    assert torch.all(extra[:, :2] == 0)
-    m = Euclidean(2)
-    base, a, gain, ybar, c, vbar, p = gaussian_conditional_map(m, x, y, gate.weights, extra)
-    moved = x @ a.transpose(1, 2) + (gate.clip(y_obs) - ybar)[:, None] @ gain.transpose(1, 2) + c[:, None]
-    k_clean, cov_clean = kalman([0, 1, 2])
-    for run in range(2):
-        w = 4.0 / 50
-        s = H @ P @ H.T + torch.diag(torch.tensor([R ** 2, R ** 2, R ** 2 / w], dtype=torch.float64))
-        cov = P - P @ H.T @ torch.linalg.solve(s, H @ P)
-        d = moved[run] - moved[run].mean(0)
-        torch.testing.assert_close(d.T @ d / (d.shape[0] - 1), cov, rtol=0, atol=0.02)
-        assert torch.trace(cov) > 1.3 * torch.trace(cov_clean)
-        # the mean is the clean gain times the clipped innovation, as without the extra noise
-        torch.testing.assert_close(moved[run].mean(0), k_clean @ gate.clip(y_obs)[run], rtol=0, atol=0.05)

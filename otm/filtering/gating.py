@@ -8,17 +8,10 @@ their median absolute deviation, which the outliers among them do not inflate);
 
 * the measurement's innovation is clipped, component by component, at ``threshold`` scales from the
   median, so a spurious return moves the particles by at most the gain times that;
-* the particles' spread contracts only by what the clipped measurement still carries: a component z
-  robust std from the median has the Huber weight w = min(1, threshold / |z|), and its noise variance
-  (the readings' residual about a linear fit on the states, from :meth:`ReadingGate.refine`) counts as
-  that over w in the posterior covariance, so a spurious return does not make the filter confident;
 * the moments that set the gain are those of the simulated pairs whose components all lie within
-  ``TRIM_STD`` scales (or ``threshold``, if wider: the pairs with a spurious reading are trimmed from
-  them), and, with :meth:`ReadingGate.refine`, within as many robust std of a linear regression of the
-  readings on the states fitted on those pairs (a spurious reading that fell inside lies off it). The
-  trim is wide so that it leaves the clean pairs whole: trimmed at a clip of 1.5 std, their truncated
-  spread shrank the moments, the gain came out too large and the posterior too narrow (on
-  `se2_landmarks` the gated Gaussian map's NEES was 10 on every tuning seed, 18 at a clip of 1).
+  ``threshold`` scales (the pairs with a spurious reading are trimmed from them), and, with
+  :meth:`ReadingGate.refine`, within ``threshold`` robust std of a linear regression of the readings on
+  the states fitted on those pairs (a spurious reading that fell inside the gate lies off it).
 
 A measurement component is clipped rather than left out: a filter that has lost track sees every reading
 far from its simulated ones, and leaving them out would keep it lost (on `se2_landmarks` it did), while a
@@ -33,8 +26,6 @@ import torch
 
 #: the median absolute deviation times this is the standard deviation of a normal sample
 MAD_TO_STD = 1.4826
-#: simulated pairs with a component further than this many robust std out are trimmed from the gain's fit
-TRIM_STD = 4.0
 #: a run with fewer pairs inside the gate than this plus the reading's dimension fits on all its pairs
 MIN_INSIDE = 10
 
@@ -42,14 +33,12 @@ MIN_INSIDE = 10
 @dataclass
 class ReadingGate:
     """Per run: the simulated readings' medians and robust std (K, m), the pairs inside the gate (K, N),
-    the gate's half-width in robust std, and (after :meth:`refine`) the readings' robust noise std about
-    their linear fit on the states (K, m)."""
+    and the gate's half-width in robust std."""
 
     centre: torch.Tensor
     scale: torch.Tensor
     inside: torch.Tensor
     threshold: float
-    noise: torch.Tensor | None = None
 
     @classmethod
     def fit(cls, y_sim: torch.Tensor, threshold: float) -> "ReadingGate":
@@ -59,14 +48,13 @@ class ReadingGate:
         scale = MAD_TO_STD * (ys - centre[:, None]).abs().median(1).values
         # a component whose simulations hardly vary (a saturated reading): its spread over all of them
         scale = torch.where(scale > 0, scale, ys.std(1)).clamp_min(1e-12)
-        inside = ((ys - centre[:, None]).abs() <= max(threshold, TRIM_STD) * scale[:, None]).all(-1)
+        inside = ((ys - centre[:, None]).abs() <= threshold * scale[:, None]).all(-1)
         return cls(centre=centre, scale=scale, inside=_enough(inside, ys.shape[-1]), threshold=float(threshold))
 
     def refine(self, v: torch.Tensor, y_sim: torch.Tensor) -> "ReadingGate":
         """The gate with its pairs trimmed again: the readings y_sim (K, N, m) regressed linearly on the
         states' coordinates v (K, N, d) over the pairs inside, and a pair kept inside only while each
-        component's residual lies within ``TRIM_STD`` (or ``threshold``) robust std (over those pairs) of
-        the fit."""
+        component's residual lies within ``threshold`` robust std (over those pairs) of the fit."""
         w = self.weights.to(v.device)[..., None]
         vd, yd = v.double(), y_sim.double()
         sw = w.sum(1, keepdim=True)
@@ -79,25 +67,14 @@ class ReadingGate:
         res = (dy - dv @ coef).abs()
         inside = self.inside.to(v.device)
         scale = MAD_TO_STD * torch.where(inside[..., None], res, torch.nan).nanmedian(1).values
-        scale = scale.clamp_min(1e-12)
-        inside = inside & (res <= max(self.threshold, TRIM_STD) * scale[:, None]).all(-1)
+        inside = inside & (res <= self.threshold * scale.clamp_min(1e-12)[:, None]).all(-1)
         return ReadingGate(centre=self.centre, scale=self.scale, inside=_enough(inside, y_sim.shape[-1]).to(
-            self.inside.device), threshold=self.threshold, noise=scale.to(self.scale.device))
+            self.inside.device), threshold=self.threshold)
 
     def clip(self, y: torch.Tensor) -> torch.Tensor:
         """The measurement (K, m) with each component clipped to within ``threshold`` robust std of its median."""
         centre, half = self.centre.to(y), self.threshold * self.scale.to(y)
         return torch.minimum(torch.maximum(y, centre - half), centre + half)
-
-    def extra_noise(self, y: torch.Tensor) -> torch.Tensor:
-        """The variance (K, m) each measurement component's noise gains in the posterior covariance:
-        noise^2 (1 / w - 1) at its Huber weight w = min(1, threshold / |z|), z its robust std from the
-        median (0 inside the gate; without :meth:`refine` the readings' whole robust std stands for the noise)."""
-        yd = y.double().to(self.centre.device)
-        z = (yd - self.centre).abs() / self.scale
-        w = (self.threshold / z.clamp_min(1e-300)).clamp(max=1.0)
-        noise = self.scale if self.noise is None else self.noise
-        return noise ** 2 * (1.0 / w - 1.0)
 
     def clipped_share(self, y: torch.Tensor) -> float:
         """The share of the measurement's components (K, m) that :meth:`clip` moves."""

@@ -60,8 +60,7 @@ def quiet(name: str):
         logger.setLevel(old)
 
 
-def gaussian_conditional_map(manifold, x: torch.Tensor, y: torch.Tensor, weights: torch.Tensor | None = None,
-                             extra_noise: torch.Tensor | None = None):
+def gaussian_conditional_map(manifold, x: torch.Tensor, y: torch.Tensor, weights: torch.Tensor | None = None):
     """The OT map of the Gaussian fit to joint pairs (x, y): per run (base, A, B, y_bar, c, v_bar, P).
 
     In the manifold's chart v = chart_log_base(x) at each run's mean point: the prior N(v_bar, P) goes to the
@@ -69,9 +68,7 @@ def gaussian_conditional_map(manifold, x: torch.Tensor, y: torch.Tensor, weights
     Brenier map v -> A v + B (y - y_bar) + c with A = P^-1/2 (P^1/2 P_y P^1/2)^1/2 P^-1/2 and
     c = (I - A) v_bar. x (K, N, *point), y (K, N, m), float64 inside. ``weights`` (K, N) of 0 and 1 (a
     :class:`~otm.filtering.gating.ReadingGate`'s): the regression of v on y (B, y_bar and the posterior mean)
-    on the pairs weighted 1 only; the prior N(v_bar, P) stays that of all pairs. ``extra_noise`` (K, m): variance
-    added to each reading component's noise in P_y only (the gate's down-weighted components), so the
-    particles contract by less while B, and so the mean, stay the fitted ones.
+    on the pairs weighted 1 only; the prior N(v_bar, P) stays that of all pairs.
     """
     base = manifold.mean(x)
     v = manifold.chart_log(base.unsqueeze(1).expand_as(x), x).double()
@@ -94,11 +91,7 @@ def gaussian_conditional_map(manifold, x: torch.Tensor, y: torch.Tensor, weights
     eye = torch.eye(d, dtype=torch.float64, device=v.device)
     reg = 1e-9 * p_vv.diagonal(dim1=-2, dim2=-1).mean(-1)[:, None, None] * eye
     p = p_vv + reg
-    if extra_noise is None:
-        p_y = p - gain @ p_vy.transpose(1, 2)
-    else:
-        p_yy_cov = p_yy + torch.diag_embed(extra_noise.to(p_yy))
-        p_y = p - p_vy @ torch.linalg.solve(p_yy_cov, p_vy.transpose(1, 2))
+    p_y = p - gain @ p_vy.transpose(1, 2)
     p_y = 0.5 * (p_y + p_y.transpose(1, 2)) + reg
     half, ihalf = sym_sqrt(p), sym_sqrt(p, inverse=True)
     a = ihalf @ sym_sqrt(half @ p_y @ half) @ ihalf
@@ -280,10 +273,10 @@ class OTFilter(ParticleFilter):
         # obs_per_particle readings per particle: with one, phi can fit the particular noise draws
         # of the pairs and the map over-contracts the particles
         x, yy, moving, held_out = self.training_pairs(y, g)
-        gate, y, extra = self.gated(x, yy, y)
+        gate, y = self.gated(x, yy, y)
         if s.gaussian_part:
             gauss = gaussian_conditional_map(model.manifold, x.to(self.device), yy.to(self.device),
-                                             None if gate is None else gate.weights, extra)
+                                             None if gate is None else gate.weights)
             for net in (self.phi, self.field):
                 net.set_affine_part(*gauss)
         if fresh or s.recentre:
@@ -326,17 +319,16 @@ class OTFilter(ParticleFilter):
 
     def gated(self, x, yy, y):
         """The update's :class:`~otm.filtering.gating.ReadingGate` (``filter.gate`` > 0) of the training
-        pairs (x, yy), refined on the states' chart coordinates, the measurement clipped by it, and its
-        components' extra noise variance (:meth:`~otm.filtering.gating.ReadingGate.extra_noise`); without
-        a gate, None, the measurement as it is, and None."""
+        pairs (x, yy), refined on the states' chart coordinates, and the measurement clipped by it;
+        without a gate, None and the measurement as it is."""
         if not self.settings.gate:
-            return None, y, None
+            return None, y
         m = self.model.manifold
         v = m.chart_log(m.mean(x).unsqueeze(1).expand_as(x), x)
         gate = ReadingGate.fit(yy, self.settings.gate).refine(v, yy)
         self.gate_clipped += gate.clipped_share(y)
         self.gated_updates += 1
-        return gate, gate.clip(y), gate.extra_noise(y).to(self.device)
+        return gate, gate.clip(y)
 
     def check_correction(self, networks, generator, x, y_joint=None) -> None:
         """Keep each run's learned correction only where it beats the Gaussian map alone on held-out pairs.
@@ -426,10 +418,10 @@ class GaussianMapFilter(OTFilter):
     def update(self, y):
         g = self._update_generator()
         x, yy, moving, _ = self.training_pairs(y, g)
-        gate, y, extra = self.gated(x, yy, y)
+        gate, y = self.gated(x, yy, y)
         m = self.model.manifold
         base, a, gain, ybar, c, _, _ = gaussian_conditional_map(m, x.to(self.device), yy.to(self.device),
-                                                                None if gate is None else gate.weights, extra)
+                                                                None if gate is None else gate.weights)
         mv = moving.to(self.device)
         v = m.chart_log(base.unsqueeze(1).expand_as(mv), mv).double()
         dy = y.to(self.device).double().reshape(v.shape[0], 1, -1) - ybar.unsqueeze(1)
