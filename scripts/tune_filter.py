@@ -17,10 +17,9 @@ import math
 import shlex
 import sys
 import time
-from pathlib import Path
 
 from protocol import EVALUATION_SEEDS, FILTER_LABELS, TUNING_SEEDS, cell, cost_cell, interval, pool, run_filter
-from seed_tables import run_jobs, write_docs_page
+from seed_tables import parse_script_args, run_jobs, write_docs_page
 
 
 def tune_table(runs: dict, values: list[str], seeds: list[int], filt: str, errors: list[str], rank: str):
@@ -56,19 +55,12 @@ def main() -> None:
     ap.add_argument("--filter", default=None, help="the filter whose errors count (default: the first of "
                                                    "filter.filters)")
     ap.add_argument("--seeds", type=int, nargs="+", default=TUNING_SEEDS)
-    ap.add_argument("--jobs", type=int, default=2)
-    ap.add_argument("--out", type=Path, default=None)
-    ap.add_argument("--docs", type=Path, default=None)
-    argv = sys.argv[1:]
-    extra = argv[argv.index("--") + 1:] if "--" in argv else []
-    a = ap.parse_args(argv[:argv.index("--")] if "--" in argv else argv)
+    a, root, t0 = parse_script_args(ap, "filter", "outputs/tuning")
+    extra, started = a.overrides, time.time()
     shown = sorted(set(a.seeds) & set(EVALUATION_SEEDS))
     if shown or not set(a.seeds) <= set(TUNING_SEEDS):
         ap.error(f"--seeds {a.seeds}: only tuning seeds {TUNING_SEEDS[0]}-{TUNING_SEEDS[-1]} may tune a setting "
                  f"(the evaluation seeds {EVALUATION_SEEDS[0]}-{EVALUATION_SEEDS[-1]} are reported, never tuned on)")
-    root = a.out or Path("outputs/tuning") / time.strftime("%Y-%m-%d_%H-%M-%S")
-    root.mkdir(parents=True, exist_ok=True)
-    t0, started = time.perf_counter(), time.time()
 
     def one(value: str, seed: int) -> dict:
         return run_filter([*extra, f"seed={seed}", f"{a.key}={value}"], root / f"{a.key}-{value}" / f"seed{seed}")
