@@ -76,8 +76,9 @@ def main() -> None:
     if a.rank not in errors:
         ap.error(f"--rank {a.rank}: the model's errors are {errors}")
     lines, payload, best = tune_table(runs, a.values, a.seeds, filt, errors, a.rank)
-    cmd = ("python scripts/tune_filter.py --key " + a.key + " --values " + " ".join(a.values) + f" --rank {a.rank}"
-           + (f" --seeds {' '.join(map(str, a.seeds))}" if a.seeds != TUNING_SEEDS else "") + " -- " + shlex.join(extra))
+    seeds = f" --seeds {' '.join(map(str, a.seeds))}" if a.seeds != TUNING_SEEDS else ""
+    cmd = (f"python scripts/tune_filter.py --key {a.key} --values {' '.join(a.values)} --rank {a.rank}{seeds} -- "
+           + shlex.join(extra))
     files = [root / f"{a.key}-{v}" / f"seed{s}" / "metrics.json" for v, s in jobs]
     reused = sum(f.is_file() and f.stat().st_mtime < started for f in files)
     md = "\n".join([f"`{a.key}` picked by the lowest pooled {a.rank} RMSE of {FILTER_LABELS.get(filt, filt)}: "
