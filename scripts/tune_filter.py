@@ -28,7 +28,8 @@ def tune_table(runs: dict, values: list[str], seeds: list[int], filt: str, error
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     payload, scores = {}, {}
     for v in values:
-        ms = [runs[(v, s)] for s in seeds if "error" not in runs[(v, s)]]
+        ok = [s for s in seeds if "error" not in runs[(v, s)]]
+        ms = [runs[(v, s)] for s in ok]
         if not ms:
             lines.append(f"| {v} | failed |" + " |" * (len(head) - 2))
             continue
@@ -36,8 +37,7 @@ def tune_table(runs: dict, values: list[str], seeds: list[int], filt: str, error
         stats = {e: interval(pool(ms, setup, filt, f"{e}_rmse"), rms=True) for e in errors}
         per_seed = [math.sqrt(pool([m], setup, filt, f"{rank}_rmse").mean()) for m in ms]
         scores[v] = stats[rank][0]
-        payload[v] = {"pooled": stats, "per_seed": dict(zip([s for s in seeds if "error" not in runs[(v, s)]],
-                                                            per_seed))}
+        payload[v] = {"pooled": stats, "per_seed": dict(zip(ok, per_seed))}
         wall, _ = cost_cell(ms, setup, filt)
         lines.append(f"| {v} | " + " | ".join(cell(stats[e]) for e in errors) + " | "
                      + ", ".join(f"{p:.3g}" for p in per_seed) + f" | {wall} |")
@@ -57,8 +57,7 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=TUNING_SEEDS)
     a, root, t0 = parse_script_args(ap, "filter", "outputs/tuning")
     extra, started = a.overrides, time.time()
-    shown = sorted(set(a.seeds) & set(EVALUATION_SEEDS))
-    if shown or not set(a.seeds) <= set(TUNING_SEEDS):
+    if not set(a.seeds) <= set(TUNING_SEEDS):
         ap.error(f"--seeds {a.seeds}: only tuning seeds {TUNING_SEEDS[0]}-{TUNING_SEEDS[-1]} may tune a setting "
                  f"(the evaluation seeds {EVALUATION_SEEDS[0]}-{EVALUATION_SEEDS[-1]} are reported, never tuned on)")
 
