@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import compileall
 import os
 import shutil
 import subprocess
@@ -14,6 +15,15 @@ import pytest
 # starts keep to one thread: torch's spinning threads would otherwise fight over the cores
 if os.environ.get("PYTEST_XDIST_WORKER"):
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def pytest_configure(config):
+    """Byte-compile otm once, before the workers start: with PYTHONDONTWRITEBYTECODE set (as on CI's
+    machine) each of the suite's few hundred CLI subprocesses would otherwise compile it again."""
+    if not hasattr(config, "workerinput"):
+        root = Path(__file__).resolve().parents[1]
+        for folder in ("otm", "scripts", "benchmarks"):
+            compileall.compile_dir(root / folder, quiet=1)
 
 #: tiny sizes so a CLI run takes seconds; the paper's forward map only (the tests of the others name them)
 TINY = ["optimizer.iterations=20", "optimizer.log_every=5", "data.n_train=256", "optimizer.phi_batch_size=128",
