@@ -294,3 +294,21 @@ def circular_hpd_levels(draws: torch.Tensor, truth: torch.Tensor, kappa: float |
     dens_draws = torch.exp(k.unsqueeze(1) * (torch.cos(a.unsqueeze(2) - a.unsqueeze(1)) - 1)).mean(2)   # (K, M, d)
     dens_truth = torch.exp(k * (torch.cos(t - a) - 1)).mean(1)                                             # (K, d)
     return (dens_draws > dens_truth.unsqueeze(1)).double().mean(1)
+
+
+def dawid_sebastiani_scores(manifold: Manifold, cloud: torch.Tensor, truth: torch.Tensor) -> torch.Tensor:
+    """The Dawid-Sebastiani score log det S + (v - mu)^T S^-1 (v - mu) of each truth under the Gaussian fit
+    (mu, S) of its cloud, in the manifold's chart at the cloud's mean: cloud (B, n, *point), truth (B, *point)
+    -> (B,), float64. Lower is better; a proper score of the first two moments, so a cloud too narrow for its
+    errors loses to a wider one, and a wide one to a narrower one that is as accurate."""
+    base = manifold.mean(cloud)
+    v = manifold.chart_log(base.unsqueeze(1).expand_as(cloud), cloud).double()
+    t = manifold.chart_log(base, truth).double()
+    mu = v.mean(1)
+    dv = v - mu[:, None]
+    cov = dv.transpose(1, 2) @ dv / max(v.shape[1] - 1, 1)
+    eye = torch.eye(v.shape[-1], dtype=torch.float64, device=v.device)
+    cov = cov + 1e-9 * cov.diagonal(dim1=-2, dim2=-1).mean(-1).clamp_min(1e-30)[:, None, None] * eye
+    chol = torch.linalg.cholesky(cov)
+    z = torch.linalg.solve_triangular(chol, (t - mu).unsqueeze(-1), upper=False).squeeze(-1)
+    return 2.0 * chol.diagonal(dim1=-2, dim2=-1).log().sum(-1) + z.square().sum(-1)

@@ -421,6 +421,10 @@ class FilterSettings:
     gaussian_part: bool = setting(False, "dynamic: the OT filter's U is the Gaussian OT map of each update's "
                                          "particles and simulated observations (fitted in closed form) plus "
                                          "the network, which learns what the Gaussian map misses")
+    check_calibration: bool = setting(True, "dynamic, with gaussian_part: the check of each run's correction also "
+                                            "scores held-out prior draws under the particles moved at their readings "
+                                            "(Dawid-Sebastiani: spread and error together), and drops a correction "
+                                            "that scores worse than the Gaussian map alone")
     innovation: bool = setting(False, "dynamic: the OT filter's networks also read the innovation y - h(x) of each "
                                       "point (h: the model's noiseless reading; the EnKF's term), so a map near the "
                                       "posterior is close to linear in what they read")
@@ -478,6 +482,7 @@ class FilterSettings:
         check_int(k("obs_per_particle"), self.obs_per_particle, 1)
         check_bool(k("recentre"), self.recentre)
         check_bool(k("gaussian_part"), self.gaussian_part)
+        check_bool(k("check_calibration"), self.check_calibration)
         check_bool(k("fresh_draws"), self.fresh_draws)
         check_bool(k("innovation"), self.innovation)
         require(isinstance(self.ed_ticks, (list, tuple)) and all(is_int(t) and t >= 1 for t in self.ed_ticks),

@@ -22,9 +22,20 @@ from protocol import EVALUATION_SEEDS, FILTER_LABELS, TUNING_SEEDS, cell, cost_c
 from seed_tables import parse_script_args, run_jobs, write_docs_page
 
 
+def calibration_stats(runs: list[dict], setup: str, filt: str, errors: list[str]) -> list[str]:
+    """The filter's calibration statistics in the runs' summaries (NEES, credible-set coverage): every
+    summary key that is not an error's RMSE."""
+    rmse = {f"{e}_rmse" for e in errors}
+    return [k for k in runs[0]["setups"][setup]["summary"].get(filt, {}) if k not in rmse]
+
+
 def tune_table(runs: dict, values: list[str], seeds: list[int], filt: str, errors: list[str], rank: str):
     """(markdown lines, payload, best value) from runs[(value, seed)] -> metrics."""
-    head = ["value", *[f"{e} RMSE, pooled" for e in errors], f"{rank} RMSE per seed", "s / run"]
+    done = [m for m in runs.values() if "error" not in m]
+    setup = next(iter(done[0]["setups"])) if done else None
+    calib = calibration_stats(done, setup, filt, errors) if done else []
+    head = ["value", *[f"{e} RMSE, pooled" for e in errors], *[f"{c}, mean" for c in calib],
+            f"{rank} RMSE per seed", "s / run"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     payload, scores = {}, {}
     for v in values:
@@ -33,13 +44,14 @@ def tune_table(runs: dict, values: list[str], seeds: list[int], filt: str, error
         if not ms:
             lines.append(f"| {v} | failed |" + " |" * (len(head) - 2))
             continue
-        setup = next(iter(ms[0]["setups"]))
         stats = {e: interval(pool(ms, setup, filt, f"{e}_rmse"), rms=True) for e in errors}
+        stats.update({c: interval(pool(ms, setup, filt, c)) for c in calib})
         per_seed = [math.sqrt(pool([m], setup, filt, f"{rank}_rmse").mean()) for m in ms]
         scores[v] = stats[rank][0]
         payload[v] = {"pooled": stats, "per_seed": dict(zip(ok, per_seed))}
         wall, _ = cost_cell(ms, setup, filt)
-        lines.append(f"| {v} | " + " | ".join(cell(stats[e]) for e in errors) + " | "
+        lines.append(f"| {v} | " + " | ".join([cell(stats[e]) for e in errors] + [cell(stats[c], 2) for c in calib])
+                     + " | "
                      + ", ".join(f"{p:.3g}" for p in per_seed) + f" | {wall} |")
     best = min(scores, key=scores.get) if scores else None
     lines = [ln.replace(f"| {best} |", f"| **{best}** |", 1) if best is not None and ln.startswith(f"| {best} |")

@@ -179,3 +179,30 @@ def test_localization_ot_filter_with_the_group_chart_corrects_the_heading():
     early = {k: float(v["heading"][:, :50].mean().sqrt()) for k, v in out.sq_errors.items()}
     assert late["ot"] < 0.5 * early["ot"], (early, late)
     assert late["ot"] < 1.5 * late["iekf"] + 2.0, late
+
+
+def test_the_calibration_check_finds_a_correction_that_contracts_the_particles():
+    """X ~ N(0, 1), Y = X + W, W ~ N(0, 1): the OT map to the posterior N(y/2, 1/2) is x -> y/2 + x/sqrt(2).
+    A 'correction' that halves the particles' spread about the posterior mean, or doubles it, scores worse
+    than that Gaussian map; the map itself scores as it does (its gap 0)."""
+    from otm.filtering.ot_filter import calibration_gaps
+
+    class Field:
+        def __init__(self, spread):
+            self.spread = spread
+
+        def gaussian_field(self, x, y):
+            return x - (0.5 * y + x / math.sqrt(2.0))          # exp_x(-U) = y/2 + x/sqrt(2)
+
+        def __call__(self, x, y):
+            return x - (0.5 * y + self.spread * x / math.sqrt(2.0))
+
+    g = G().manual_seed(1)
+    m = Euclidean(1)
+    moving = torch.randn(3, 1000, 1, generator=g).double()
+    x = torch.randn(3, 200, 1, generator=g).double()
+    y = x + torch.randn(3, 200, 1, generator=g).double()
+    assert bool((calibration_gaps(m, Field(0.5), moving, x, y, g) > 0.3).all())
+    torch.testing.assert_close(calibration_gaps(m, Field(1.0), moving, x, y, g),
+                               torch.zeros(3, dtype=torch.float64), rtol=0, atol=1e-9)
+    assert bool((calibration_gaps(m, Field(2.0), moving, x, y, g) > 0.1).all())

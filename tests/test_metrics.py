@@ -163,3 +163,25 @@ def test_kuiper_two_sample_statistic():
     assert p_light < 1e-3
     # V of two disjoint samples is 1
     assert kuiper_two_sample(torch.full((10,), 1.0), torch.full((10,), 2.0))[0] == pytest.approx(1.0)
+
+
+def test_the_dawid_sebastiani_score_is_its_closed_form_and_prefers_the_calibrated_cloud():
+    g = torch.Generator().manual_seed(3)
+    mean, std = torch.tensor([1.0, 0.0]), torch.tensor([1.0, 2.0])
+    cloud = (torch.randn(3, 40_000, 2, generator=g) * std + mean).double()
+    truth = torch.tensor([[0.0, 0.0], [1.0, 1.0], [2.0, -2.0]], dtype=torch.float64)
+    want = 2 * std.log().sum() + (((truth - mean) / std) ** 2).sum(-1)
+    torch.testing.assert_close(metrics.dawid_sebastiani_scores(Euclidean(2), cloud, truth), want.double(),
+                               rtol=0, atol=0.05)
+    # on the circle the chart is at the cloud's mean: a cloud across the cut scores as its unwrapped copy
+    c = Circle()
+    around = 0.3 * torch.randn(2, 20_000, generator=g).double()
+    t = torch.tensor([0.2, -0.4], dtype=torch.float64)
+    torch.testing.assert_close(metrics.dawid_sebastiani_scores(c, c.wrap(around), c.wrap(t)),
+                               metrics.dawid_sebastiani_scores(Euclidean(1), around[..., None], t[:, None]),
+                               rtol=0, atol=1e-6)
+    # proper: truths drawn from N(0, 1) score best, on average, under the cloud of that spread
+    truths = torch.randn(2000, 1, generator=g).double()
+    base = torch.randn(1, 4000, 1, generator=g).double().expand(2000, -1, -1)
+    score = {s: float(metrics.dawid_sebastiani_scores(Euclidean(1), s * base, truths).mean()) for s in (0.5, 1, 2)}
+    assert score[1] < score[0.5] and score[1] < score[2], score

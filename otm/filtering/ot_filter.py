@@ -29,7 +29,7 @@ from otm.filtering.conditional import ConditionalMap
 from otm.filtering.gating import ReadingGate
 from otm.filtering.state_space import StateSpaceModel
 from otm.filtering.sequential import ParticleFilter
-from otm.metrics import energy_distance_gaps
+from otm.metrics import dawid_sebastiani_scores, energy_distance_gaps
 from otm.networks import build_networks
 from otm.networks.fields import sym_sqrt
 from otm.transport.trainer import Trainer, TrainData
@@ -41,6 +41,11 @@ LOCALISE_ROUNDS = 32
 #: the most held-out pairs per run on which the Gaussian part's check compares the two maps: its
 #: pairwise distances grow as the square, and 512 pairs resolve the failures it is there to catch
 CHECK_PAIRS = 512
+#: the held-out states the calibration check scores (at most; a quarter of the particles where they are
+#: the training states), each under a cloud of CALIBRATION_CLOUD particles moved at its reading: its
+#: pairs x cloud map evaluations a run cost about what the rest of an amortised update costs
+CALIBRATION_PAIRS = 32
+CALIBRATION_CLOUD = 128
 
 
 def _take(t: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
@@ -100,6 +105,28 @@ def gaussian_conditional_map(manifold, x: torch.Tensor, y: torch.Tensor, weights
     return base, a, gain, ym, c, vm, p
 
 
+def calibration_gaps(manifold, field, cloud, x, y, generator) -> torch.Tensor:
+    """Per run (K,), the mean Dawid-Sebastiani score of held-out states x (K, P, *point) under
+    ``CALIBRATION_CLOUD`` of the particles ``cloud`` (K, N, *point) mapped at the states' readings y
+    (K, P, m) by exp(-field), less that under the same particles mapped by the field's Gaussian part alone
+    (``field.gaussian_field``); the first ``CALIBRATION_PAIRS`` pairs, each mapped cloud's Gaussian fit in
+    the chart. > 0: the correction scores worse (too narrow for its errors, too wide, or off)."""
+    k, p = x.shape[0], min(CALIBRATION_PAIRS, x.shape[1])
+    s = min(CALIBRATION_CLOUD, cloud.shape[1])
+    pick = torch.argsort(torch.rand(cloud.shape[:2], generator=generator), dim=1)[:, :s].to(cloud.device)
+    cloud = _take(cloud, pick)
+    shape = cloud.shape[2:]
+    src = cloud.unsqueeze(1).expand(k, p, *cloud.shape[1:]).reshape(k, p * s, *shape)
+    at = y[:, :p].unsqueeze(2).expand(k, p, s, y.shape[-1]).reshape(k, p * s, y.shape[-1])
+    truth = x[:, :p].reshape(k * p, *shape)
+    scores = []
+    with torch.no_grad():
+        for f in (field, field.gaussian_field):
+            pushed = manifold.exp(src, -f(src, at)).reshape(k * p, s, *shape)
+            scores.append(dawid_sebastiani_scores(manifold, pushed, truth).reshape(k, p).mean(1))
+    return scores[0] - scores[1]
+
+
 class OTFilter(ParticleFilter):
     """Particles moved by a conditional OT map trained on them at every update.
 
@@ -119,6 +146,8 @@ class OTFilter(ParticleFilter):
         self.updates = self.dropped = self.checked = self.simulations = self.redrawn = self.gated_updates = 0
         self.gate_clipped = 0.0
         self.anchor, self.inputs = None, []
+        # per run, whether its correction is zero (dropped by the check since the networks last trained)
+        self.zeroed = None
 
     def supports(self, model):
         if self.settings.innovation and type(model).h is StateSpaceModel.h:
@@ -135,14 +164,14 @@ class OTFilter(ParticleFilter):
         return self.localised or self.settings.fresh_draws
 
     state_keys = (*ParticleFilter.state_keys, "anchor", "inputs", "updates", "dropped", "checked", "simulations",
-                  "redrawn", "gated_updates", "gate_clipped")
+                  "redrawn", "gated_updates", "gate_clipped", "zeroed")
 
     def start(self, model, sim, generator, prior_generator=None):
         super().start(model, sim, generator, prior_generator)
         self.phi = self.field = None
         self.updates = self.dropped = self.checked = self.simulations = self.redrawn = self.gated_updates = 0
         self.gate_clipped = 0.0
-        self.anchor, self.inputs = self.x, []
+        self.anchor, self.inputs, self.zeroed = self.x, [], None
 
     def state_dict(self) -> dict:
         out = super().state_dict()
@@ -184,20 +213,31 @@ class OTFilter(ParticleFilter):
             self.inputs.append(u)
         super().predict(u)
 
-    def training_pairs(self, y, g):
+    def training_pairs(self, y, g, check: bool = True):
         """(states, readings) of the training pairs (K, n obs_per_particle, ...), the particles to move,
-        and the Gaussian check's held-out (states, readings); readings None: the check draws them.
+        and the Gaussian check's held-out (states, readings, calibration); readings None: the check draws
+        them; calibration (training states, held-out states, their readings) for ``check_calibration``
+        (and ``check``: the filters that run no check hold none out).
 
         The particles: every particle with ``obs_per_particle`` independent readings, moving the
-        particles themselves. Fresh draws (``fresh_draws``, or ``localise`` < 1): :meth:`localised_pairs`,
-        in random order, moving the first n of them; a further n held out for the Gaussian check
-        (``gaussian_part``).
+        particles themselves; with ``check_calibration`` a few particles sit out the training, so that
+        the calibration check scores states no training saw. Fresh draws (``fresh_draws``, or
+        ``localise`` < 1): :meth:`localised_pairs`, in random order, moving the first n of them; a
+        further n held out for the Gaussian check (``gaussian_part``).
         """
         s, model = self.settings, self.model
+        calibrate = check and s.gaussian_part and s.check_calibration
         if not self.redraws:
-            x = self.x.repeat_interleave(s.obs_per_particle, dim=1)
+            train, calibration = self.x, None
+            if calibrate:
+                held = min(CALIBRATION_PAIRS, self.n // 4)
+                order = torch.argsort(torch.rand(self.x.shape[:2], generator=g), dim=1)
+                train, states = _take(self.x, order[:, held:]), _take(self.x, order[:, :held])
+                self.count("readings", held)
+                calibration = (train, states, model.observe(states, g))
+            x = train.repeat_interleave(s.obs_per_particle, dim=1)
             self.count("readings", x.shape[1])
-            return x, model.observe(x, g), self.x, (self.x, None)
+            return x, model.observe(x, g), self.x, (self.x, None, calibration)
         pairs = self.n * s.obs_per_particle + (self.n if s.gaussian_part else 0)
         x, yy = self.localised_pairs(y, pairs, g)
         order = torch.argsort(torch.rand(x.shape[:2], generator=g), dim=1)
@@ -206,6 +246,7 @@ class OTFilter(ParticleFilter):
         if s.gaussian_part:
             held_out = (x[:, -self.n:], yy[:, -self.n:])
             x, yy = x[:, :-self.n], yy[:, :-self.n]
+            held_out = (*held_out, (x[:, :self.n], *held_out) if calibrate else None)
         return x, yy, x[:, :self.n], held_out
 
     def localised_pairs(self, y, pairs: int, g):
@@ -287,6 +328,7 @@ class OTFilter(ParticleFilter):
         dev = self.device
         if fresh or self.updates % s.train_every == 0:
             networks = self.train(x, yy, fresh, g)
+            self.zeroed = torch.zeros(x.shape[0], dtype=torch.bool)
         else:
             networks = (self.phi, self.field)   # amortised: the last trained networks, as they stand
         if s.gaussian_part:
@@ -330,17 +372,23 @@ class OTFilter(ParticleFilter):
         self.gated_updates += 1
         return gate, gate.clip(y)
 
-    def check_correction(self, networks, generator, x, y_joint=None) -> None:
+    def check_correction(self, networks, generator, x, y_joint=None, calibration=None) -> None:
         """Keep each run's learned correction only where it beats the Gaussian map alone on held-out pairs.
 
         Fresh pairs (at most ``CHECK_PAIRS`` a run): joint (x, y) and independent (x, y~) with y~
         permuted; the energy distance between the pushed independent pairs (T(x, y~), y~) and the joint
-        pairs, on standardised [embed(x), y], for the map with and without the network. A run whose
-        network does worse (an unconverged or diverged max-min game, or a reused correction that no
-        longer fits) gets a fresh network with a zero output, in phi too, so the next update warm-starts
-        that run from the Gaussian saddle point.
+        pairs, on standardised [embed(x), y], for the map with and without the network. With
+        ``calibration`` (training states, held-out states, their readings) also :func:`calibration_gaps`.
+        A run whose network does worse on either (an unconverged or diverged max-min game, a correction
+        that narrows the particles more than their errors allow, or a reused correction that no longer
+        fits) gets a fresh network with a zero output, in phi too, so the next update warm-starts that
+        run from the Gaussian saddle point.
         """
         model, m, dev = self.model, self.model.manifold, self.device
+        if self.zeroed is not None and bool(self.zeroed.all()):
+            # every run's map is its Gaussian part alone until the networks train again: nothing to compare
+            self.checked += x.shape[0]
+            return
         if x.shape[1] > CHECK_PAIRS:
             keep = torch.argsort(torch.rand(x.shape[:2], generator=generator), dim=1)[:, :CHECK_PAIRS]
             x, y_joint = _take(x, keep), (None if y_joint is None else _take(y_joint, keep))
@@ -361,10 +409,14 @@ class OTFilter(ParticleFilter):
 
             target = (target - shift) / scale
             worse = energy_distance_gaps(features(pushed), features(gauss), target) > 0
+        if calibration is not None:
+            # the joint pairs' energy distance is dominated by y and barely sees a cloud too narrow for its errors
+            worse |= calibration_gaps(m, field, *(t.to(dev) for t in calibration), generator) > 0
         if bool(worse.any()):
             # dict.fromkeys, not a set: the networks draw from the generator in a fixed order
             for net in dict.fromkeys([*networks, self.phi, self.field]):
                 net.drop_correction(worse, generator)
+        self.zeroed = worse.cpu() if self.zeroed is None else self.zeroed | worse.cpu()
         self.dropped += int(worse.sum())
         self.checked += int(worse.numel())
 
@@ -398,7 +450,7 @@ class ABCFilter(OTFilter):
 
     def update(self, y):
         g = self._update_generator()
-        _, _, moving, _ = self.training_pairs(y, g)
+        _, _, moving, _ = self.training_pairs(y, g, check=False)
         self.x = moving.to(self.x.device)
         self.anchor, self.inputs = self.x, []
         self.updates += 1
@@ -417,7 +469,7 @@ class GaussianMapFilter(OTFilter):
 
     def update(self, y):
         g = self._update_generator()
-        x, yy, moving, _ = self.training_pairs(y, g)
+        x, yy, moving, _ = self.training_pairs(y, g, check=False)
         gate, y = self.gated(x, yy, y)
         m = self.model.manifold
         base, a, gain, ybar, c, _, _ = gaussian_conditional_map(m, x.to(self.device), yy.to(self.device),
