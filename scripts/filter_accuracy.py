@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from protocol import EVALUATION_SEEDS, cell, interval
-from seed_tables import parse_script_args, run_jobs, write_docs_page
+from seed_tables import parse_script_args, run_jobs, shown_folder, write_docs_page
 
 CASES = {"S1 static": ["model=s1_static", "model.y=null"],
          "SE(2) static": ["model=se2_static", "model.y=null"],
@@ -147,7 +147,7 @@ def main() -> None:
                      f"{cell(st['mode_gap'], 3)} | {st['train_wall_time_s'][0]:.0f} | {sims:,} |")
     md = (summary(table) + "\n".join(lines) + f"\n\nEnergy distance to the exact posterior over its noise floor (1: as close as a "
           f"second exact sample): the mean [95% bootstrap interval] over the evaluation seeds (no recipe was tuned on "
-          f"them): {'; '.join(f'{c}: ' + ', '.join(map(str, v)) for c, v in seeds.items())}; runs in {root}.\n")
+          f"them): {'; '.join(f'{c}: ' + ', '.join(map(str, v)) for c, v in seeds.items())}; runs in {shown_folder(root)}.\n")
     (root / "filter_accuracy.md").write_text(md)
     (root / "filter_accuracy.json").write_text(json.dumps({"table": table, "runs": results}, indent=1))
     print(md)

@@ -24,7 +24,7 @@ from pathlib import Path
 
 from protocol import (EVALUATION_SEEDS, FILTER_LABELS, TUNING_SEEDS, cell, cost_cell, equal_label,
                       interval, pool, run_equal_compute, run_filter)
-from seed_tables import run_jobs, write_docs_page
+from seed_tables import run_jobs, shown_folder, write_docs_page
 
 from otm.filtering.filters import REFERENCES, reference_of
 
@@ -421,7 +421,7 @@ def main() -> None:
     reused = sum(f.stat().st_mtime < started for f in runs)
     md = "\n".join(summary + ["## The tables", ""] + sections) + (f"\nEvery cell: the value [95% bootstrap interval] over the simulations of seeds "
                                 f"{seeds} (evaluation seeds: no recipe was tuned on them). `{cmd}`; runs in "
-                                f"{root}, figure benchmark.png there"
+                                f"{shown_folder(root)}, figure benchmark.png there"
                                 + (f"; {reused} of its {len(runs)} runs were finished by earlier invocations "
                                    f"and reused" if reused else "") + ".\n")
     (root / "benchmark.md").write_text(md)

@@ -23,7 +23,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from protocol import EVALUATION_SEEDS, FILTER_LABELS, interval, pool, run_filter
-from seed_tables import run_jobs, write_docs_page
+from seed_tables import run_jobs, shown_folder, write_docs_page
 
 from otm.filtering.filters import REFERENCES
 
@@ -292,7 +292,7 @@ def main() -> None:
     runs = [p for p in root.glob("*/*/metrics.json")]
     reused = sum(p.stat().st_mtime < started for p in runs)
     cmd = f"python scripts/filter_budget.py --cases {' '.join(a.cases)}"
-    md = "\n".join(sections) + (f"\n`{cmd}`; runs in {root}" + (f" ({reused} of {len(runs)} reused from earlier "
+    md = "\n".join(sections) + (f"\n`{cmd}`; runs in {shown_folder(root)}" + (f" ({reused} of {len(runs)} reused from earlier "
                                                                  f"invocations)" if reused else "") + ".\n")
     (root / "budget.md").write_text(md)
     (root / "budget.json").write_text(json.dumps(payload, indent=1))

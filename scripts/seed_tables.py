@@ -53,7 +53,7 @@ def cell(stats: tuple[float, float, float] | None, digits: int = 2) -> str:
 def write_table(root: Path, stem: str, header: list[str], rows: list[str], seeds, payload: dict) -> str:
     """root/<stem>.md (the table) and root/<stem>.json (payload); returns the markdown."""
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header), *rows]
-    md = "\n".join(lines) + f"\n\nMedian (min–max) over seeds {seeds}; runs in {root}.\n"
+    md = "\n".join(lines) + f"\n\nMedian (min–max) over seeds {seeds}; runs in {shown_folder(root)}.\n"
     (root / f"{stem}.md").write_text(md)
     (root / f"{stem}.json").write_text(json.dumps(payload, indent=2))
     return md
@@ -72,6 +72,17 @@ def write_docs_page(path: Path, title: str, intro: str, table_md: str, command: 
             f"Written by `{command}` on {time.strftime('%Y-%m-%d %H:%M')}, commit {commit}{dirty}, "
             f"{os.cpu_count()} CPU cores, {wall_s / 60:.1f} min wall.", "", table_md]
     path.write_text("\n".join(page))
+
+
+def shown_folder(root) -> str:
+    """A run folder as a page names it: relative to the working folder (the repository, for `make`), or,
+    outside it, as a folder given by --out (a page names no path of the machine that wrote it)."""
+    from pathlib import Path as _Path
+
+    try:
+        return str(_Path(root).resolve().relative_to(_Path.cwd().resolve()))
+    except ValueError:
+        return f"a folder outside the repository (--out {_Path(root).name})"
 
 
 def parse_script_args(ap, command: str, outputs: str, jobs: bool = True):

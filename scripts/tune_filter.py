@@ -19,7 +19,7 @@ import sys
 import time
 
 from protocol import EVALUATION_SEEDS, FILTER_LABELS, TUNING_SEEDS, cell, cost_cell, interval, pool, run_filter
-from seed_tables import parse_script_args, run_jobs, write_docs_page
+from seed_tables import parse_script_args, run_jobs, shown_folder, write_docs_page
 
 
 def calibration_stats(runs: list[dict], setup: str, filt: str, errors: list[str]) -> list[str]:
@@ -95,7 +95,7 @@ def main() -> None:
     md = "\n".join([f"`{a.key}` picked by the lowest pooled {a.rank} RMSE of {FILTER_LABELS.get(filt, filt)}: "
                     f"**{best}**.", "", *lines, "",
                     f"Every cell: the RMS over the simulations of tuning seeds {a.seeds} [95% bootstrap interval], "
-                    f"or each seed's RMS in seed order; runs in {root}"
+                    f"or each seed's RMS in seed order; runs in {shown_folder(root)}"
                     + (f"; {reused} of its {len(jobs)} runs were finished by earlier invocations and reused"
                        if reused else "") + ".", ""])
     (root / "tuning.json").write_text(json.dumps({"key": a.key, "best": best, "values": payload, "overrides": extra},
