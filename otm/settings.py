@@ -425,6 +425,10 @@ class FilterSettings:
                                             "scores held-out prior draws under the particles moved at their readings "
                                             "(Dawid-Sebastiani: spread and error together), and drops a correction "
                                             "that scores worse than the Gaussian map alone")
+    check_margin: float = setting(1.0, "dynamic, with check_calibration: a correction is kept only where its mean "
+                                       "score beats the Gaussian map's by this many standard errors of the held-out "
+                                       "pairs' paired differences (the one-standard-error rule: the simpler map "
+                                       "unless the pairs show otherwise); 0: any improvement")
     innovation: bool = setting(False, "dynamic: the OT filter's networks also read the innovation y - h(x) of each "
                                       "point (h: the model's noiseless reading; the EnKF's term), so a map near the "
                                       "posterior is close to linear in what they read")
@@ -483,6 +487,7 @@ class FilterSettings:
         check_bool(k("recentre"), self.recentre)
         check_bool(k("gaussian_part"), self.gaussian_part)
         check_bool(k("check_calibration"), self.check_calibration)
+        check_number(k("check_margin"), self.check_margin, low=0.0, allowed="must be >= 0 (standard errors)")
         check_bool(k("fresh_draws"), self.fresh_draws)
         check_bool(k("innovation"), self.innovation)
         require(isinstance(self.ed_ticks, (list, tuple)) and all(is_int(t) and t >= 1 for t in self.ed_ticks),

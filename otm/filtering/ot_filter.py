@@ -106,11 +106,11 @@ def gaussian_conditional_map(manifold, x: torch.Tensor, y: torch.Tensor, weights
 
 
 def calibration_gaps(manifold, field, cloud, x, y, generator) -> torch.Tensor:
-    """Per run (K,), the mean Dawid-Sebastiani score of held-out states x (K, P, *point) under
-    ``CALIBRATION_CLOUD`` of the particles ``cloud`` (K, N, *point) mapped at the states' readings y
+    """Per run and held-out pair (K, P'), the Dawid-Sebastiani score of the held-out state x (K, P, *point)
+    under ``CALIBRATION_CLOUD`` of the particles ``cloud`` (K, N, *point) mapped at the state's reading y
     (K, P, m) by exp(-field), less that under the same particles mapped by the field's Gaussian part alone
-    (``field.gaussian_field``); the first ``CALIBRATION_PAIRS`` pairs, each mapped cloud's Gaussian fit in
-    the chart. > 0: the correction scores worse (too narrow for its errors, too wide, or off)."""
+    (``field.gaussian_field``); the first P' = ``CALIBRATION_PAIRS`` pairs, each mapped cloud's Gaussian fit
+    in the chart. > 0 on average: the correction scores worse (too narrow for its errors, too wide, or off)."""
     k, p = x.shape[0], min(CALIBRATION_PAIRS, x.shape[1])
     s = min(CALIBRATION_CLOUD, cloud.shape[1])
     pick = torch.argsort(torch.rand(cloud.shape[:2], generator=generator), dim=1)[:, :s].to(cloud.device)
@@ -123,7 +123,7 @@ def calibration_gaps(manifold, field, cloud, x, y, generator) -> torch.Tensor:
     with torch.no_grad():
         for f in (field, field.gaussian_field):
             pushed = manifold.exp(src, -f(src, at)).reshape(k * p, s, *shape)
-            scores.append(dawid_sebastiani_scores(manifold, pushed, truth).reshape(k, p).mean(1))
+            scores.append(dawid_sebastiani_scores(manifold, pushed, truth).reshape(k, p))
     return scores[0] - scores[1]
 
 
@@ -411,7 +411,10 @@ class OTFilter(ParticleFilter):
             worse = energy_distance_gaps(features(pushed), features(gauss), target) > 0
         if calibration is not None:
             # the joint pairs' energy distance is dominated by y and barely sees a cloud too narrow for its errors
-            worse |= calibration_gaps(m, field, *(t.to(dev) for t in calibration), generator) > 0
+            # the simpler map unless the held-out pairs show the correction better by check_margin standard errors
+            gaps = calibration_gaps(m, field, *(t.to(dev) for t in calibration), generator)
+            se = gaps.std(1) / math.sqrt(gaps.shape[1]) if gaps.shape[1] > 1 else torch.zeros_like(gaps[:, 0])
+            worse |= gaps.mean(1) > -self.settings.check_margin * se
         if bool(worse.any()):
             # dict.fromkeys, not a set: the networks draw from the generator in a fixed order
             for net in dict.fromkeys([*networks, self.phi, self.field]):
