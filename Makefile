@@ -54,13 +54,16 @@ scaling-filter: $(STAMP)  ## docs/scaling-filter.md: T^d, d = 1..16 and a couple
 localization: $(STAMP)  ## docs/localization.md: SE(2) localization, N = 100 and 1000, under the evaluation protocol
 	$(BIN)/python scripts/filter_benchmark.py localization --docs docs/localization.md $(ARGS)
 
-tuning: $(STAMP)  ## docs/tuning-*.md: settings picked or checked on the tuning seeds (filter.gate, filter.check_calibration)
+tuning: $(STAMP)  ## docs/tuning-*.md: settings picked or checked on the tuning seeds (filter.gate, check_calibration, check_margin)
 	$(BIN)/python scripts/tune_filter.py --key filter.gate --values 0 1 1.5 2 3 --rank position \
 		--docs docs/tuning-se2-landmarks.md $(ARGS) -- model=se2_landmarks 'filter.filters=[gaussian]' \
 		filter.simulations=20
 	$(BIN)/python scripts/tune_filter.py --key filter.check_calibration --values false true --rank position \
 		--docs docs/tuning-check-calibration.md $(ARGS) -- model=se2_landmarks 'filter.filters=[ot]' \
 		filter.simulations=4
+	$(BIN)/python scripts/tune_filter.py --key filter.check_margin --values 0 1 --rank position \
+		--docs docs/tuning-check-margin.md $(ARGS) -- model=se2_landmarks filter.particles=250 \
+		'filter.filters=[ot]' filter.simulations=4
 
 likelihood-free: $(STAMP)  ## docs/likelihood-free*.md: SE(2) landmarks, the coupled T^8 and SO(3) with a symmetric marker, from a reading simulator alone
 	$(BIN)/python scripts/filter_benchmark.py landmarks --docs docs/likelihood-free.md $(ARGS)

@@ -133,14 +133,18 @@ LANDMARKS = Benchmark(
            "runs, before the gate) the recipe was checked against two variants: without "
            "its Gaussian part (9.5 deg, 1.04 m against 8.6 deg, 0.37 m) and with a localised prior "
            "(`filter.localise=0.2`: about 85 s an update, not finished). The OT filter's check drops a network "
-           "correction that scores worse than its Gaussian map alone on held-out states, calibration included "
-           "(`filter.check_calibration`, docs/tuning-check-calibration.md). N = 250 runs the same recipe at a "
-           "quarter of the particles, and so a quarter of the simulations: on tuning seed 0 (20 runs) the OT "
-           "filter scored 0.224 m there and its Gaussian map alone 0.226 m, against 0.223 m for the Gaussian map "
-           "at N = 1000 (docs/tuning-se2-landmarks.md, gate 1.5); ABC-SMC scored 0.708 m at N = 54 (about the OT "
-           "filter's simulations at N = 250) and 0.573 m at N = 213 (at N = 1000's). No exact filter exists: errors are against the truth; NEES / 3 is 1 for a consistent filter."),
+           "correction unless it beats its Gaussian map alone on held-out states, calibration included, by one "
+           "standard error (`filter.check_calibration`, `filter.check_margin`: docs/tuning-check-calibration.md, "
+           "docs/tuning-check-margin.md). The margin was added after this page's first run, where at N = 250 on "
+           "seed 1000 the corrections kept without it lost one run's track; it was chosen on the tuning seeds, "
+           "and seed 1001 was first run with it. N = 250 runs the same recipe at a quarter of the particles, and "
+           "so a quarter of the simulations (tuning seed 0, 20 runs: the Gaussian map alone scored 0.226 m there "
+           "against 0.223 m at N = 1000; ABC-SMC at about the OT filter's simulations, 0.708 m at N = 54 and "
+           "0.573 m at N = 213). No exact filter exists: errors are against the truth; NEES / 3 is 1 for a "
+           "consistent filter."),
     model="se2_landmarks", filters=["ot", "gaussian", "enkf", "abc_smc"],
-    configs=[("N = 1000", []), ("N = 250", ["filter.particles=250"])], errors=["heading", "position"], calibration=["nees"], seeds=EVALUATION_SEEDS[:1],
+    configs=[("N = 1000", []), ("N = 250", ["filter.particles=250"])], errors=["heading", "position"],
+    calibration=["nees"], seeds=EVALUATION_SEEDS[:2],
     steps=4000, reference=None, baseline="abc_smc", headline=2, command="make likelihood-free")
 
 TORUS_LF = Benchmark(
