@@ -77,12 +77,10 @@ def write_docs_page(path: Path, title: str, intro: str, table_md: str, command: 
 def shown_folder(root) -> str:
     """A run folder as a page names it: relative to the working folder (the repository, for `make`), or,
     outside it, as a folder given by --out (a page names no path of the machine that wrote it)."""
-    from pathlib import Path as _Path
-
     try:
-        return str(_Path(root).resolve().relative_to(_Path.cwd().resolve()))
+        return str(Path(root).resolve().relative_to(Path.cwd().resolve()))
     except ValueError:
-        return f"a folder outside the repository (--out {_Path(root).name})"
+        return f"a folder outside the repository (--out {Path(root).name})"
 
 
 def parse_script_args(ap, command: str, outputs: str, jobs: bool = True):

@@ -42,8 +42,8 @@ LOCALISE_ROUNDS = 32
 #: pairwise distances grow as the square, and 512 pairs resolve the failures it is there to catch
 CHECK_PAIRS = 512
 #: the held-out states the calibration check scores (at most; a quarter of the particles where they are
-#: the training states), each under a cloud of CALIBRATION_CLOUD particles moved at its reading: its
-#: pairs x cloud map evaluations a run cost about what the rest of an amortised update costs
+#: the training states), each under a cloud of CALIBRATION_CLOUD particles moved at its reading: pairs x
+#: cloud map evaluations a run, twice (64 x 256 added about a quarter to the S1 filter's time)
 CALIBRATION_PAIRS = 32
 CALIBRATION_CLOUD = 128
 
@@ -244,9 +244,9 @@ class OTFilter(ParticleFilter):
         x, yy = _take(x, order), _take(yy, order)
         held_out = None
         if s.gaussian_part:
-            held_out = (x[:, -self.n:], yy[:, -self.n:])
+            states, readings = x[:, -self.n:], yy[:, -self.n:]
             x, yy = x[:, :-self.n], yy[:, :-self.n]
-            held_out = (*held_out, (x[:, :self.n], *held_out) if calibrate else None)
+            held_out = (states, readings, (x[:, :self.n], states, readings) if calibrate else None)
         return x, yy, x[:, :self.n], held_out
 
     def localised_pairs(self, y, pairs: int, g):
@@ -410,8 +410,8 @@ class OTFilter(ParticleFilter):
             target = (target - shift) / scale
             worse = energy_distance_gaps(features(pushed), features(gauss), target) > 0
         if calibration is not None:
-            # the joint pairs' energy distance is dominated by y and barely sees a cloud too narrow for its errors
-            # the simpler map unless the held-out pairs show the correction better by check_margin standard errors
+            # the joint pairs' energy distance, dominated by y, barely sees a cloud too narrow for its errors; the
+            # simpler map stays unless the held-out pairs show the correction better by check_margin standard errors
             gaps = calibration_gaps(m, field, *(t.to(dev) for t in calibration), generator)
             se = gaps.std(1) / math.sqrt(gaps.shape[1]) if gaps.shape[1] > 1 else torch.zeros_like(gaps[:, 0])
             worse |= gaps.mean(1) > -self.settings.check_margin * se
