@@ -144,7 +144,7 @@ LANDMARKS = Benchmark(
            "consistent filter."),
     model="se2_landmarks", filters=["ot", "gaussian", "enkf", "abc_smc"],
     configs=[("N = 1000", []), ("N = 250", ["filter.particles=250"])], errors=["heading", "position"],
-    calibration=["nees"], seeds=EVALUATION_SEEDS[:2],
+    calibration=["nees"], seeds=EVALUATION_SEEDS,
     steps=4000, reference=None, baseline="abc_smc", headline=2, command="make likelihood-free")
 
 TORUS_LF = Benchmark(
