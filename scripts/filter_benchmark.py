@@ -57,6 +57,11 @@ class Benchmark:
     models_for: dict[str, str] = field(default_factory=dict)
     #: how many of ``errors`` the verdicts compare (the rest are labelled extras)
     headline: int = 1
+    #: per configuration label, the configuration whose main run's reference it replays at each seed (the
+    #: same simulations: a budget point of one configuration), where that run holds its record
+    reference_shared: dict[str, str] = field(default_factory=dict)
+    #: per configuration label, the equal-compute reruns it gets (default both: "time", "simulations")
+    equal_for: dict[str, tuple[str, ...]] = field(default_factory=dict)
 
 
 S1 = Benchmark(
@@ -147,6 +152,7 @@ LANDMARKS = Benchmark(
     calibration=["nees"], seeds=EVALUATION_SEEDS,
     steps=4000, reference=None, baseline="abc_smc", headline=2, command="make likelihood-free")
 
+TORUS_LF_MAIN, TORUS_LF_TENTH = "d = 8, coupling 0.3", "d = 8, coupling 0.3, a tenth of the training pairs"
 TORUS_LF = Benchmark(
     title="The coupled torus filtered from its simulator alone",
     intro=("`model=torus_dynamic model.dim=8 model.coupling=0.3` (Kuramoto-coupled angles, a range reading each; "
@@ -155,11 +161,20 @@ TORUS_LF = Benchmark(
            "adaptive tolerance, the latter "
            "rerun at the OT filter's wall time and at its model simulations. The likelihood is used only by the "
            "reference (`gibbs_reference`, whose own check is in docs/scaling-filter.md: ED / floor 12 [4.6, 24] to a "
-           "run with twice its chains and sweeps, so only ED / floor differences well above that are resolved)."),
+           "run with twice its chains and sweeps, so only ED / floor differences well above that are resolved). "
+           "The second configuration is a budget point of the first: the OT filter trained on a tenth of its "
+           "recipe's pairs (`filter.obs_per_particle=3`, fixed before any evaluation run; on tuning seeds 0 and 1, "
+           "two simulations each, its angle RMSE was 0.70 and 0.41 against 0.45 and 0.44 with the recipe's 30), so "
+           "at about a ninth of its simulations. Its training iterations, which set its time, are the recipe's, "
+           "so ABC-SMC at its wall time is the first configuration's row and only ABC-SMC at its simulations is "
+           "rerun; it replays the first configuration's reference where that run recorded it "
+           "(`filter.reference_from`)."),
     model="torus_dynamic", filters=["ot", "enkf", "abc_smc", "gibbs_reference"],
-    configs=[("d = 8, coupling 0.3", ["model.dim=8", "model.coupling=0.3"])], errors=["angle", "f"],
-    calibration=["hpd50", "hpd90"], seeds=EVALUATION_SEEDS, steps=20, reference="gibbs_reference",
-    baseline="abc_smc", command="make likelihood-free")
+    configs=[(TORUS_LF_MAIN, ["model.dim=8", "model.coupling=0.3"]),
+             (TORUS_LF_TENTH, ["model.dim=8", "model.coupling=0.3", "filter.obs_per_particle=3"])],
+    errors=["angle", "f"], calibration=["hpd50", "hpd90"], seeds=EVALUATION_SEEDS, steps=20,
+    reference="gibbs_reference", baseline="abc_smc", command="make likelihood-free",
+    reference_shared={TORUS_LF_TENTH: TORUS_LF_MAIN}, equal_for={TORUS_LF_TENTH: ("simulations",)})
 
 MARKER = Benchmark(
     title="SO(3) attitude from a symmetric marker, likelihood-free",
@@ -182,16 +197,23 @@ BENCHMARKS = {"s1": S1, "torus": TORUS, "localization": LOCALIZATION, "landmarks
               "marker": MARKER}
 
 
+def run_tag(label: str, seed: int) -> str:
+    """The run folder of one configuration at one seed."""
+    return re.sub(r"[^A-Za-z0-9._]+", "", label.replace(",", "_")) + f"_seed{seed}"
+
+
 def run_seed(bench: Benchmark, label: str, overrides: list[str], seed: int, extra: list[str], root: Path,
              filters: list[str] | None = None, equal: bool = True) -> dict:
     """One configuration at one seed: the main run and, per setup (with ``equal``), the SIR at equal wall
     time and simulations."""
     filters = filters or bench.filters_for.get(label, bench.filters)
     reference = reference_of(filters)
-    tag = re.sub(r"[^A-Za-z0-9._]+", "", label.replace(",", "_")) + f"_seed{seed}"   # a folder name
+    tag = run_tag(label, seed)
     base = [f"model={bench.models_for.get(label, bench.model)}", f"seed={seed}", *overrides, *extra]
     t0 = time.perf_counter()
-    main = run_filter([*base, f"filter.filters=[{','.join(filters)}]"], root / tag)
+    shared = root / run_tag(bench.reference_shared[label], seed) if label in bench.reference_shared else None
+    replay = [f"filter.reference_from={shared.resolve()}"] if shared and (shared / "reference.pt").is_file() else []
+    main = run_filter([*base, *replay, f"filter.filters=[{','.join(filters)}]"], root / tag)
     out = {"label": label, "seed": seed, "main": main, "equal": {}}
     if "error" in main or not equal:
         return out
@@ -199,7 +221,8 @@ def run_seed(bench: Benchmark, label: str, overrides: list[str], seed: int, extr
         one_setup = [f"~filter.u_assumed.{other}" for other in main["setups"] if other != setup]
         out["equal"][setup] = run_equal_compute([*base, *one_setup], main, setup, bench.steps, root, f"{tag}_{setup}",
                                                 extra_filters=(reference,) if reference else (),
-                                                baseline=bench.baseline, reference_from=root / tag)
+                                                baseline=bench.baseline, reference_from=root / tag,
+                                                kinds=bench.equal_for.get(label, ("time", "simulations")))
     print(f"  {label}, seed {seed}: {time.perf_counter() - t0:.0f} s", flush=True)
     return out
 
@@ -232,7 +255,7 @@ def table(bench: Benchmark, results: list[dict], label: str, setup: str, equal: 
 
     for name in filters:
         row(name, mains, name, FILTER_LABELS.get(name, name))
-    for kind in ("time", "simulations") if equal else ():
+    for kind in bench.equal_for.get(label, ("time", "simulations")) if equal else ():
         key = f"{bench.baseline}_equal_{kind}"
         eq = [r["equal"][setup][kind] for r in results if r["label"] == label and setup in r.get("equal", {})]
         runs = [e["metrics"] for e in eq if "error" not in e["metrics"]]
@@ -244,6 +267,9 @@ def table(bench: Benchmark, results: list[dict], label: str, setup: str, equal: 
         note = f"N = {ns[len(ns) // 2]:,}" + (" (memory-capped)" if halved else "")
         if kind == "time" and not all(e["wall_ok"] for e in eq):
             note += ", short of OT's time on some seeds"
+        ratios = sorted(e["wall_ratio"] for e in eq if "wall_ratio" in e)
+        if kind == "time" and ratios:
+            note += f", {ratios[len(ratios) // 2]:.2g}x OT's time"
         row(key, runs, bench.baseline, f"{equal_label(key)}, {note}")
     return lines, numbers
 

@@ -2,8 +2,9 @@
 
 - Seeds: recipes are tuned on TUNING_SEEDS; the tables report EVALUATION_SEEDS, which no recipe saw.
 - Rows: every filter of the run, and for the OT filter's run the standard SIR at equal wall time (N
-  chosen so that its wall time is at least the OT filter's) and at equal simulations (N x ticks =
-  the OT filter's propagations and readings), each run on the same simulations.
+  chosen so that its wall time is at least the OT filter's, and at most TIME_OVERSHOOT times it) and at
+  equal simulations (N x ticks = the OT filter's propagations and readings), each run on the same
+  simulations.
 - Statistics: every number with its 95% bootstrap interval over all simulations of all seeds (the
   per-run values pooled, resampled together).
 
@@ -35,6 +36,9 @@ FILTER_LABELS = {"ot": "OT", "abc": "ABC (OT's localised prior, no map)", "gauss
                  "exact": "exact (grid)", "smc_reference": "reference (tempered SMC)",
                  "gibbs_reference": "reference (path Gibbs)",
                  "gibbs_reference_long": "reference, twice the chains and sweeps", "abc_smc": "ABC-SMC"}
+#: an equal-time run whose wall time is within [0.95, TIME_OVERSHOOT] x the OT filter's is at its time;
+#: past it, the run is repeated with fewer particles
+TIME_OVERSHOOT = 1.5
 #: the short name of a baseline rerun at the OT filter's cost ("SIR at OT's wall time")
 BASELINE_NAMES = {"sir": "SIR", "abc_smc": "ABC-SMC"}
 
@@ -81,10 +85,16 @@ def equal_compute_particles(metrics: dict, setup: str, steps: int, probe: str = 
 
 
 def _finished(root: Path, prefix: str) -> int | None:
-    """The largest N of a finished run ``<prefix><N>`` under root (a rerun keeps what it measured)."""
-    ns = [int(d.name[len(prefix):]) for d in root.glob(f"{prefix}*") if d.name[len(prefix):].isdigit()
-          and (d / "metrics.json").is_file() and json.loads((d / "metrics.json").read_text()).get("status") == "finished"]
-    return max(ns) if ns else None
+    """The N of the run ``<prefix><N>`` under root that an earlier invocation accepted (its protocol.json;
+    else the largest finished N): a rerun keeps what it measured."""
+    def finished(d: Path) -> bool:
+        m = d / "metrics.json"
+        return m.is_file() and json.loads(m.read_text()).get("status") == "finished"
+
+    runs = {int(d.name[len(prefix):]): d for d in root.glob(f"{prefix}*") if d.name[len(prefix):].isdigit()
+            and finished(d)}
+    accepted = [n for n, d in runs.items() if (d / "protocol.json").is_file()]
+    return max(accepted or runs) if runs else None
 
 
 def _out_of_memory(res: dict) -> bool:
@@ -114,23 +124,26 @@ def _probe_equal_time(base: list[str], n: int, ot_wall: float, steps: int, root:
 
 def run_equal_compute(base: list[str], metrics: dict, setup: str, steps: int, root: Path, tag: str,
                       extra_filters: tuple[str, ...] = (), log=print, max_tries: int = 6,
-                      baseline: str = "sir", reference_from: Path | None = None) -> dict[str, dict]:
+                      baseline: str = "sir", reference_from: Path | None = None,
+                      kinds: tuple[str, ...] = ("time", "simulations")) -> dict[str, dict]:
     """The ``baseline`` (the standard SIR, or ABC-SMC for a likelihood-free model) at equal wall time and
     at equal simulations (each its own run of ``base`` with only that filter, and ``extra_filters`` such
     as the reference): kind -> {"particles", "metrics",
-    "halved" (how many times memory halved it or its probe), "wall_ok" (its wall time >= OT's)}. The
-    equal-time N grows from the linear estimate until the SIR's wall time reaches the OT filter's. The
-    halvings are kept beside a finished run (protocol.json), so a rerun that reuses it reports them.
+    "halved" (how many times memory halved it or its probe), "wall_ok" (its wall time >= OT's),
+    "wall_ratio" (its wall time over OT's)}. The equal-time N moves from the probe's estimate until the
+    baseline's wall time lies in [0.95, TIME_OVERSHOOT] x the OT filter's (else the cheapest run at least
+    OT's time). The accepted run and its halvings are kept beside it (protocol.json), so a rerun that
+    reuses it reports them.
     ``reference_from``: the main run's folder; where it holds its reference's record (reference.pt), the
     reruns replay it (``filter.reference_from``) instead of running the reference again on the same
-    simulations."""
-    want = equal_compute_particles(metrics, setup, steps, baseline)
+    simulations. ``kinds``: which of the two to run."""
+    want = {k: n for k, n in equal_compute_particles(metrics, setup, steps, baseline).items() if k in kinds}
     ot_wall, _ = ot_costs(metrics, setup)
-    done = _finished(root, f"{tag}_{baseline}_time_")
+    done = _finished(root, f"{tag}_{baseline}_time_") if "time" in want else None
     probe_halved = 0
     if done:
         want["time"] = done
-    else:
+    elif "time" in want:
         want["time"], probe_halved = _probe_equal_time(base, want["time"], ot_wall, steps, root, tag, log,
                                                        baseline=baseline)
     filters = f"filter.filters=[{','.join((baseline, *extra_filters))}]"
@@ -139,6 +152,7 @@ def run_equal_compute(base: list[str], metrics: dict, setup: str, steps: int, ro
     out = {}
     for kind, n in want.items():
         halved, res, wall = probe_halved if kind == "time" else 0, None, float("nan")
+        over = None   # (n, res, wall, run_dir) of the cheapest run so far past TIME_OVERSHOOT x OT's time
         for _ in range(max_tries):
             run_dir = root / f"{tag}_{baseline}_{kind}_{n}"
             kept = run_dir / "protocol.json"
@@ -153,11 +167,21 @@ def run_equal_compute(base: list[str], metrics: dict, setup: str, steps: int, ro
                 continue
             wall = res["setups"][setup]["compute"][baseline]["wall_s_per_run"]
             # within 5% of OT's time is its time (the timings' own scatter); a rerun keeps what it measured
-            if kind != "time" or wall >= 0.95 * ot_wall or halved or done:
-                (run_dir / "protocol.json").write_text(json.dumps({"halved": halved}))
+            if kind != "time" or halved or done or 0.95 * ot_wall <= wall <= TIME_OVERSHOOT * ot_wall:
                 break
-            n = int(math.ceil(n * 1.3 * ot_wall / max(wall, 1e-9)))   # short of OT's time: more particles
-        out[kind] = {"particles": n, "metrics": res, "halved": halved, "wall_ok": bool(wall >= 0.95 * ot_wall)}
+            if wall > TIME_OVERSHOOT * ot_wall and (over is None or wall < over[2]):
+                over = (n, res, wall, run_dir)
+            # short of OT's time: more particles; far past it (a tick's cost grows with N or with t faster
+            # than the probe saw): fewer, aiming a little above OT's time
+            n = int(math.ceil(n * (1.3 if wall < ot_wall else 1.1) * ot_wall / max(wall, 1e-9)))
+            if over is not None and n >= over[0]:
+                break
+        if kind == "time" and over is not None and not 0.95 * ot_wall <= wall <= TIME_OVERSHOOT * ot_wall:
+            n, res, wall, run_dir = over   # none landed in the window: the cheapest run at least OT's time
+        if res is not None and "error" not in res:
+            (run_dir / "protocol.json").write_text(json.dumps({"halved": halved}))
+        out[kind] = {"particles": n, "metrics": res, "halved": halved, "wall_ok": bool(wall >= 0.95 * ot_wall),
+                     "wall_ratio": wall / ot_wall if ot_wall > 0 else math.nan}
         log(f"  {tag}: {BASELINE_NAMES.get(baseline, baseline)} at equal {kind}: N = {n}{f' (halved {halved}x for memory)' if halved else ''}, "
             f"{wall:.2f} s a run against OT's {ot_wall:.2f} s")
     return out

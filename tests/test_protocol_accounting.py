@@ -39,3 +39,38 @@ def test_a_reference_check_reports_its_energy_distance_tick_by_tick():
     line = per_tick([seed({"1": 1.5, "5": 40.0, "20": None}), seed({"1": 2.5, "5": 10.0, "20": 1.0})], "default")
     assert line.endswith("1: 2, 5: 25, 20: 1.")
     assert per_tick([], "default") == ""
+
+
+def test_a_baseline_far_past_ot_s_time_reruns_with_fewer_particles(tmp_path, monkeypatch):
+    import json
+
+    import protocol
+
+    def fake_run(args, run_dir, log=print):
+        n = int(next(a for a in args if a.startswith("filter.particles=")).split("=")[1])
+        # the probe's two ticks cost a third of what the full run's ticks cost each (its cost grows with t)
+        wall = 1e-4 * n if "filter.steps=2" in args else 3e-3 * n
+        m = {"status": "finished", "particles": n, "setups": {"s": {"compute": {
+            "abc_smc": {"wall_s_per_run": wall, "propagations": 60.0 * n, "readings": 4.0 * n}}}}}
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "metrics.json").write_text(json.dumps(m))
+        return m
+
+    monkeypatch.setattr(protocol, "run_filter", fake_run)
+    only = protocol.run_equal_compute([], _metrics(), "s", 20, tmp_path / "only", "t", baseline="abc_smc",
+                                      log=lambda *_: None, kinds=("simulations",))
+    # no probe, no equal-time run
+    assert list(only) == ["simulations"]
+    assert [p.name for p in (tmp_path / "only").iterdir()] == ["t_abc_smc_simulations_9375"]
+    out = protocol.run_equal_compute([], _metrics(), "s", 20, tmp_path, "t", baseline="abc_smc", log=lambda *_: None)
+    timed = out["time"]
+    # the probe's estimate (11,500 particles) ran 3.45x OT's 10 s: rerun at fewer, landing in the window
+    assert 0.95 <= timed["wall_ratio"] <= protocol.TIME_OVERSHOOT and timed["wall_ok"]
+    assert (tmp_path / "t_abc_smc_time_11500" / "metrics.json").is_file()
+    accepted = [p.parent.name for p in tmp_path.glob("t_abc_smc_time_*/protocol.json")]
+    assert accepted == [f"t_abc_smc_time_{timed['particles']}"]
+    # a rerun keeps the accepted run, not the largest one
+    again = protocol.run_equal_compute([], _metrics(), "s", 20, tmp_path, "t", baseline="abc_smc",
+                                       log=lambda *_: None)
+    assert again["time"]["particles"] == timed["particles"]
+    assert out["simulations"]["particles"] == 9375
