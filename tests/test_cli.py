@@ -53,6 +53,8 @@ def test_train_writes_every_output(workdir, manifold):
         assert np.isfinite(m[key]), key
     if manifold == "s1":
         assert "map_rms_forward" in m and "map_rms_backward" in m
+    # on the circle phi is its entropic part alone by default: the log says the iterations train U only
+    assert ("the iterations train U" in (run_dir / "train.log").read_text()) is (manifold == "s1")
     # the circle's P and Q (wrapped Gaussians) know their optimal map: the maps' L2-UVP against it
     known = ("uvp_forward", "uvp_backward", "p95_forward", "p95_backward")
     assert all((k in m) is (manifold == "s1") for k in known)

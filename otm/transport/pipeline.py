@@ -243,6 +243,9 @@ def train_transport(exp: TransportSetup | TrainConfig, checkpoint: Path | None =
     s = settings
     log.info("training %s -> %s on %s, %d iterations", s.distribution.source.get("kind"),
              s.distribution.target.get("kind"), exp.manifold, s.optimizer.iterations)
+    if uses_entropic(s.network, exp.manifold) and not s.network.entropic_network:
+        log.info("phi is its entropic part alone (network.entropic_network=false): the forward map "
+                 "exp(-grad phi) is fixed before training, and the iterations train U, the backward map")
     score_fn = exp.held_out_score() if s.eval.every else None
     trainer.fit(data, checkpoint_path=checkpoint, checkpoint_every=s.checkpoint_every, score_fn=score_fn,
                 score_every=s.eval.every, score_from=s.eval.select_from)
