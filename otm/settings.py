@@ -361,17 +361,19 @@ class FilterSettings:
                                          "share on one side of the measurement (in any component) draws again, "
                                          "keeping the nearest of all its draws, so the map need not extrapolate "
                                          "to a measurement in their tail (at most 32 rounds); 0: never")
-    gate: float = setting(0.0, "dynamic, ot and gaussian: a robust gate for readings with outliers; each "
-                               "measurement component's innovation is clipped at this many robust std (1.4826 x "
-                               "the median absolute deviation of its simulated readings) from their median, and "
-                               "the Gaussian part's gain is fitted on the simulated pairs inside the gate "
+    gate: float = setting(0.0, "dynamic, ot, gaussian and enkf_gated: a robust gate for readings with outliers; "
+                               "each measurement component's innovation is clipped at this many robust std "
+                               "(1.4826 x the median absolute deviation of its simulated readings) from their "
+                               "median, and the gain (the Gaussian part's, or enkf_gated's, which also clips "
+                               "each member's reading) is fitted on the simulated pairs inside the gate "
                                "(otm.filtering.gating); 0: no gate")
     steps: int = setting(20, "dynamic: time steps per simulation")
     simulations: int = setting(10, "dynamic: independent simulations averaged for the MSE (the paper's 10)")
     filters: List[str] = setting(["ot", "enkf", "sir"], "dynamic: the filters to run, all on the same runs "
                                                         "(otm.filtering.FILTERS: ot, abc, gaussian, sir, sir_reg, "
-                                                        "sir_always, sir_product, enkf, abc_smc, iekf, exact, "
-                                                        "gibbs_reference, gibbs_reference_long, smc_reference)")
+                                                        "sir_always, sir_product, enkf, enkf_gated, abc_smc, "
+                                                        "iekf, exact, gibbs_reference, gibbs_reference_long, "
+                                                        "smc_reference)")
     reference_particles: int = setting(100_000, "dynamic, smc_reference (a reference where no exact filter exists): "
                                                 "its particles")
     reference_moves: int = setting(5, "dynamic, smc_reference: Metropolis sweeps at every tempering stage")

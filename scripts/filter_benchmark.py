@@ -134,7 +134,10 @@ LANDMARKS = Benchmark(
            "recipe is `se2_localization`'s before that one was amortised (it trains at every update), with a "
            "robust gate on its Gaussian part (`filter.gate=1.5`: each reading component's innovation clipped at 1.5 "
            "robust std, the gain fitted on the simulated pairs inside the gate), picked with the Gaussian map "
-           "alone on tuning seeds 0-9 (docs/tuning-se2-landmarks.md); the EnKF has no gate. On tuning seed 0 (4 "
+           "alone on tuning seeds 0-9 (docs/tuning-se2-landmarks.md). The EnKF runs plain and behind the same gate "
+           "(`enkf_gated`, the robust EnKF one would run against outliers: the measurement clipped, each member "
+           "whose simulated reading falls outside the gate given a clean one, so its gain is the clean "
+           "members'), at the OT recipe's gate, not tuned for it. On tuning seed 0 (4 "
            "runs, before the gate) the recipe was checked against two variants: without "
            "its Gaussian part (9.5 deg, 1.04 m against 8.6 deg, 0.37 m) and with a localised prior "
            "(`filter.localise=0.2`: about 85 s an update, not finished). The OT filter's check drops a network "
@@ -147,7 +150,7 @@ LANDMARKS = Benchmark(
            "against 0.223 m at N = 1000; ABC-SMC at about the OT filter's simulations, 0.708 m at N = 54 and "
            "0.573 m at N = 213). No exact filter exists: errors are against the truth; NEES / 3 is 1 for a "
            "consistent filter."),
-    model="se2_landmarks", filters=["ot", "gaussian", "enkf", "abc_smc"],
+    model="se2_landmarks", filters=["ot", "gaussian", "enkf", "enkf_gated", "abc_smc"],
     configs=[("N = 1000", []), ("N = 250", ["filter.particles=250"])], errors=["heading", "position"],
     calibration=["nees"], seeds=EVALUATION_SEEDS,
     steps=4000, reference=None, baseline="abc_smc", headline=2, command="make likelihood-free")
@@ -202,6 +205,26 @@ def run_tag(label: str, seed: int) -> str:
     return re.sub(r"[^A-Za-z0-9._]+", "", label.replace(",", "_")) + f"_seed{seed}"
 
 
+def _add_missing_filters(main: dict, filters: list[str], base: list[str], run_dir: Path, reference: str | None):
+    """Filters of the benchmark that a reused main run lacks (added to the benchmark after it ran): run on the
+    same simulations in a run of their own (``<run>_more``, replaying the main run's reference where it
+    recorded one), their rows merged into ``main``."""
+    setups = main["setups"]
+    missing = [f for f in filters if f not in next(iter(setups.values()))["summary"]]
+    if not missing:
+        return
+    replay = [f"filter.reference_from={run_dir.resolve()}"] if (run_dir / "reference.pt").is_file() else []
+    extra = [reference] if reference and replay and reference not in missing else []
+    more = run_filter([*base, *replay, f"filter.filters=[{','.join(missing + extra)}]"],
+                      run_dir.with_name(run_dir.name + "_more"))
+    if "error" in more:
+        return
+    for setup, rows in setups.items():
+        for part in ("summary", "compute"):
+            rows[part].update({f: v for f, v in more["setups"][setup][part].items() if f in missing})
+    main.setdefault("added_filters", []).extend(missing)
+
+
 def run_seed(bench: Benchmark, label: str, overrides: list[str], seed: int, extra: list[str], root: Path,
              filters: list[str] | None = None, equal: bool = True) -> dict:
     """One configuration at one seed: the main run and, per setup (with ``equal``), the SIR at equal wall
@@ -214,6 +237,8 @@ def run_seed(bench: Benchmark, label: str, overrides: list[str], seed: int, extr
     shared = root / run_tag(bench.reference_shared[label], seed) if label in bench.reference_shared else None
     replay = [f"filter.reference_from={shared.resolve()}"] if shared and (shared / "reference.pt").is_file() else []
     main = run_filter([*base, *replay, f"filter.filters=[{','.join(filters)}]"], root / tag)
+    if "error" not in main:
+        _add_missing_filters(main, filters, base, root / tag, reference)
     out = {"label": label, "seed": seed, "main": main, "equal": {}}
     if "error" in main or not equal:
         return out
@@ -447,13 +472,17 @@ def main() -> None:
     summary = ["## Where the OT filter is the right choice, and where it is not", "",
                "From the rows below (value [95% interval]; \"ahead\" only where the intervals do not overlap):", "",
                *verdicts, ""]
+    added = list(dict.fromkeys(f for r in results for f in r["main"].get("added_filters", [])))
     runs = [d / "metrics.json" for d in root.iterdir() if (d / "metrics.json").is_file()]
     reused = sum(f.stat().st_mtime < started for f in runs)
     md = "\n".join(summary + ["## The tables", ""] + sections) + (f"\nEvery cell: the value [95% bootstrap interval] over the simulations of seeds "
                                 f"{seeds} (evaluation seeds: no recipe was tuned on them). `{cmd}`; runs in "
                                 f"{shown_folder(root)}, figure benchmark.png there"
                                 + (f"; {reused} of its {len(runs)} runs were finished by earlier invocations "
-                                   f"and reused" if reused else "") + ".\n")
+                                   f"and reused" if reused else "") + "."
+                                + (f" The rows of {', '.join(_name(f) for f in added)} come from runs of their "
+                                   f"own on the same simulations (the `_more` folders): the filter joined the "
+                                   f"benchmark after its main runs." if added else "") + "\n")
     (root / "benchmark.md").write_text(md)
     if panels:
         plot(bench, panels, seeds, root / "benchmark.png")

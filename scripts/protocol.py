@@ -32,7 +32,8 @@ EVALUATION_SEEDS = list(range(1000, 1010))
 #: how each filter's row is labelled
 FILTER_LABELS = {"ot": "OT", "abc": "ABC (OT's localised prior, no map)", "gaussian": "OT's Gaussian map (no network)",
                  "sir": "SIR (ESS < N/2)", "sir_reg": "regularised SIR", "sir_always": "SIR (resample every update)",
-                 "sir_product": "per-angle SIR", "enkf": "EnKF (in the chart)", "iekf": "invariant EKF",
+                 "sir_product": "per-angle SIR", "enkf": "EnKF (in the chart)",
+                 "enkf_gated": "EnKF behind OT's reading gate", "iekf": "invariant EKF",
                  "exact": "exact (grid)", "smc_reference": "reference (tempered SMC)",
                  "gibbs_reference": "reference (path Gibbs)",
                  "gibbs_reference_long": "reference, twice the chains and sweeps", "abc_smc": "ABC-SMC"}

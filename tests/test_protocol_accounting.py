@@ -74,3 +74,23 @@ def test_a_baseline_far_past_ot_s_time_reruns_with_fewer_particles(tmp_path, mon
                                        log=lambda *_: None)
     assert again["time"]["particles"] == timed["particles"]
     assert out["simulations"]["particles"] == 9375
+
+
+def test_a_filter_added_to_a_benchmark_after_its_main_run_runs_on_its_own_and_joins_the_rows(tmp_path, monkeypatch):
+    import filter_benchmark
+
+    calls = []
+
+    def fake_run(args, run_dir, log=print):
+        calls.append((args, run_dir.name))
+        return {"setups": {"s": {"summary": {"b": {"x": 1}}, "compute": {"b": {"wall_s_per_run": 2.0}}}}}
+
+    monkeypatch.setattr(filter_benchmark, "run_filter", fake_run)
+    main = {"setups": {"s": {"summary": {"a": {"x": 0}}, "compute": {"a": {"wall_s_per_run": 1.0}}}}}
+    filter_benchmark._add_missing_filters(main, ["a", "b"], ["seed=1000"], tmp_path / "run", None)
+    assert calls == [(["seed=1000", "filter.filters=[b]"], "run_more")]
+    assert list(main["setups"]["s"]["summary"]) == ["a", "b"] and main["added_filters"] == ["b"]
+    assert main["setups"]["s"]["compute"]["b"]["wall_s_per_run"] == 2.0
+    # a main run that has every filter runs nothing more
+    filter_benchmark._add_missing_filters(main, ["a", "b"], ["seed=1000"], tmp_path / "run", None)
+    assert len(calls) == 1

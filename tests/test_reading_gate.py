@@ -1,5 +1,6 @@
-"""The reading gate of the OT filter's Gaussian part (otm.filtering.gating): spurious readings clipped in
-the measurement and trimmed from the gain's fit, checked against the Kalman update of the clean pairs."""
+"""The reading gate of the OT filter's Gaussian part and of the gated EnKF (otm.filtering.gating): spurious
+readings clipped in the measurement and trimmed from the gain's fit, checked against the Kalman update of the
+clean pairs."""
 
 from __future__ import annotations
 
@@ -96,3 +97,41 @@ def test_the_gate_keeps_the_gaussian_map_filter_on_track_through_spurious_detect
     clipped = run_filters(model, sim, filters).diagnostics["ot"]["gate_clipped"]
     # two detections of two coordinates each, 30% of them spurious: some are clipped, most not
     assert 0.0 < clipped < 0.5, clipped
+
+
+def test_the_gated_enkf_is_the_plain_one_with_a_gate_that_holds_everything():
+    from otm.filtering.enkf import enkf_update_simulated
+
+    x, y, _ = contaminated_pairs(500, 0.0, G().manual_seed(2))
+    y_obs = torch.tensor([[0.5, 1.0, 0.2], [0.2, 0.3, -0.4]], dtype=torch.float64)
+    torch.testing.assert_close(enkf_update_simulated(x, y, y_obs, gate=1e12), enkf_update_simulated(x, y, y_obs))
+
+
+def test_the_gated_enkf_moves_the_ensemble_as_kalman_through_spurious_readings():
+    from otm.filtering.enkf import enkf_update_simulated
+
+    x, y, _ = contaminated_pairs(20000, 0.1, G().manual_seed(3))
+    y_obs = torch.tensor([[0.5, 1.0, 0.2], [0.2, 30.0, -0.4]], dtype=torch.float64)   # run 1: a spurious return
+    k, cov = kalman([0, 1, 2])
+    moved = enkf_update_simulated(x, y, y_obs, gate=4.0, generator=G().manual_seed(4))
+    gated = moved.mean(1)
+    torch.testing.assert_close(gated[0], k @ y_obs[0], rtol=0, atol=0.05)
+    # the spurious members' readings replaced by clean ones: the Kalman spread too
+    d = moved[0] - gated[0]
+    torch.testing.assert_close(d.T @ d / (d.shape[0] - 1), cov, rtol=0, atol=0.01)
+    # the spurious component moves the ensemble by at most the gain times the gate's half-width
+    assert (gated[1] - k @ y_obs[1]).abs().max() > 1.0 and gated[1].abs().max() < 3.0, gated[1]
+    # without the gate the spurious readings shrink the gain, and the spurious return throws the ensemble
+    plain = enkf_update_simulated(x, y, y_obs).mean(1)
+    assert (plain[0] - k @ y_obs[0]).abs().max() > 0.1, plain[0]
+
+
+def test_the_gated_enkf_needs_a_gate():
+    import pytest
+
+    from otm.checks import ConfigError
+    from otm.filtering import make_filters
+
+    with pytest.raises(ConfigError, match="filter.gate"):
+        make_filters(["enkf_gated"], particles=10)
+    assert make_filters(["enkf_gated"], particles=10, filter={"gate": 2.0})["enkf_gated"].gate == 2.0

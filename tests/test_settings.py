@@ -83,7 +83,7 @@ def test_a_bad_train_value_names_key_value_and_what_is_allowed(change, line):
      "filter.u_assumed.a: Value 'x' of type 'str' could not be converted to Float"),
     ({"model": {"mode": "dynamic"}, "filter": {"filters": ["ot", "ukf"]}},
      "filter.filters='ukf': unknown filter; allowed: ot, abc, gaussian, sir, sir_reg, sir_always, sir_product, "
-     "smc_reference, gibbs_reference, gibbs_reference_long, enkf, abc_smc, iekf, exact"),
+     "smc_reference, gibbs_reference, gibbs_reference_long, enkf, enkf_gated, abc_smc, iekf, exact"),
     ({"model": {"mode": "dynamic"}, "filter": {"filters": ["ot", "ot"]}},
      "filter.filters=['ot', 'ot']: a list of distinct filter names"),
     ({"model": {"exact": {"n_grid": 100, "nx": 3}}}, "model.exact.nx=3: unknown key, allowed: n_grid"),

@@ -15,7 +15,7 @@ from dataclasses import replace
 
 from otm.checks import ConfigError
 from otm.filtering.abc_smc import ABCSMCFilter
-from otm.filtering.enkf import EnKFFilter
+from otm.filtering.enkf import EnKFFilter, GatedEnKFFilter
 from otm.filtering.gibbs_reference import PathGibbsFilter
 from otm.filtering.grid import ProductGridFilter
 from otm.filtering.iekf import InvariantEKF
@@ -83,6 +83,16 @@ FILTERS.register("gibbs_reference", lambda *, filter, **_: _path_gibbs(filter, 1
 # that checks it (`filter.filters=[gibbs_reference_long,gibbs_reference]`)
 FILTERS.register("gibbs_reference_long", lambda *, filter, **_: _path_gibbs(filter, 2))
 FILTERS.register("enkf", lambda *, particles, **_: EnKFFilter(particles))
+
+
+@FILTERS.register("enkf_gated")
+def _enkf_gated(*, particles, filter, **_):
+    if not filter.gate:
+        raise ConfigError("filter.filters contains enkf_gated: it needs filter.gate > 0 (the robust gate's "
+                          "half-width, in robust std); filter.gate=0 is the plain enkf")
+    return GatedEnKFFilter(particles, filter.gate)
+
+
 FILTERS.register("abc_smc", lambda *, particles, filter, **_: ABCSMCFilter(
     particles, filter.abc_smc_keep, filter.abc_smc_moves, filter.abc_smc_min_accept, filter.abc_smc_stages))
 FILTERS.register("iekf", lambda **_: InvariantEKF())

@@ -1,4 +1,5 @@
-"""A robust gate for readings with outliers (spurious returns, occlusions), for the OT filter's Gaussian part.
+"""A robust gate for readings with outliers (spurious returns, occlusions), for the OT filter's Gaussian part
+and the gated EnKF (``enkf_gated``).
 
 The Gaussian map (``filter.gaussian_part``, and the ``gaussian`` filter) moves every particle by a gain times
 the innovation y - y_bar. One spurious return far from every simulated reading then moves the whole
@@ -72,8 +73,10 @@ class ReadingGate:
             self.inside.device), threshold=self.threshold)
 
     def clip(self, y: torch.Tensor) -> torch.Tensor:
-        """The measurement (K, m) with each component clipped to within ``threshold`` robust std of its median."""
-        centre, half = self.centre.to(y), self.threshold * self.scale.to(y)
+        """Readings (K, m), or (K, N, m), with each component clipped to within ``threshold`` robust std of
+        its run's median."""
+        shape = (y.shape[0],) + (1,) * (y.dim() - 2) + (y.shape[-1],)
+        centre, half = self.centre.to(y).reshape(shape), (self.threshold * self.scale.to(y)).reshape(shape)
         return torch.minimum(torch.maximum(y, centre - half), centre + half)
 
     def clipped_share(self, y: torch.Tensor) -> float:
