@@ -103,8 +103,10 @@ def test_every_filter_runs_on_a_model_written_here_and_tracks_the_exact_posterio
     torch.manual_seed(0)
     model = RandomWalk()
     sim = model.simulate(6, 8, torch.Generator().manual_seed(1))
-    filters = make_filters(list(FILTERS), particles=300, optimizer={"iterations": 30},
+    filters = make_filters([k for k in FILTERS if k != "enkf_gated"], particles=300, optimizer={"iterations": 30},
                            filter={"iterations_first": 200, "obs_per_particle": 5})
+    # the gated EnKF needs a gate (with no outliers, a wide one is the plain EnKF's update)
+    filters |= make_filters(["enkf_gated"], particles=300, filter={"gate": 4.0})
     # every filter runs on R^2 but those that need hooks it does not give: the exact grid filter and the
     # per-angle SIR (a state of independent angles), the tempered SMC (a transition density), the path-Gibbs
     # references (a state of angles)
@@ -121,6 +123,7 @@ def test_every_filter_runs_on_a_model_written_here_and_tracks_the_exact_posterio
     # far below the distance of the estimates to the truth (the posterior spread, ~0.4)
     post_sd = truth_err["iekf"]
     assert gap["sir"] < 0.25 * post_sd and gap["enkf"] < 0.25 * post_sd, (gap, post_sd)
+    assert gap["enkf_gated"] < 0.25 * post_sd, (gap, post_sd)
     assert gap["ot"] < 0.5 * post_sd, (gap, post_sd)
     assert out.estimates["ot"].shape == (6, 9, 2) and out.sq_errors["sir"]["sq_dist"].shape == (6, 8)
     assert len(out.diagnostics["sir"]["ess"]) == 4 and 1 <= out.diagnostics["sir"]["ess_min"] <= 300
