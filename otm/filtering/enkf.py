@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import torch
 
-from otm.filtering.gating import ReadingGate
+from otm.filtering.gating import ReadingGate, linear_fit
 from otm.filtering.sequential import ParticleFilter
 
 
@@ -64,15 +64,7 @@ def _gain(c_xy: torch.Tensor, c_yy: torch.Tensor, ridge) -> torch.Tensor:
 def _clean_readings(v: torch.Tensor, ys: torch.Tensor, inside: torch.Tensor, generator) -> torch.Tensor:
     """The readings ys (K, n, m), where a member is not ``inside`` (K, n) the inside members' least-squares fit
     of the readings on the states v (K, n, d) at its state plus the residual of a random inside member."""
-    w = inside.double().unsqueeze(-1)
-    count = w.sum(1, keepdim=True)
-    dv = v - (w * v).sum(1, keepdim=True) / count
-    ybar = (w * ys).sum(1, keepdim=True) / count
-    c_vv = (w * dv).transpose(1, 2) @ dv
-    ridge = 1e-9 * c_vv.diagonal(dim1=-2, dim2=-1).mean(-1).clamp_min(1e-300)[:, None, None]
-    eye = torch.eye(v.shape[-1], dtype=torch.float64, device=v.device)
-    coef = torch.linalg.solve(c_vv + ridge * eye, (w * dv).transpose(1, 2) @ (ys - ybar))     # (K, d, m)
-    fit = ybar + dv @ coef
+    fit = linear_fit(v, ys, inside)
     pick = torch.multinomial(inside.double().cpu(), ys.shape[1], replacement=True, generator=generator)
     residual = torch.gather(ys - fit, 1, pick.to(ys.device).unsqueeze(-1).expand_as(ys))
     return torch.where(inside.unsqueeze(-1), ys, fit + residual)

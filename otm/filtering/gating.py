@@ -56,16 +56,8 @@ class ReadingGate:
         """The gate with its pairs trimmed again: the readings y_sim (K, N, m) regressed linearly on the
         states' coordinates v (K, N, d) over the pairs inside, and a pair kept inside only while each
         component's residual lies within ``threshold`` robust std (over those pairs) of the fit."""
-        w = self.weights.to(v.device)[..., None]
-        vd, yd = v.double(), y_sim.double()
-        sw = w.sum(1, keepdim=True)
-        dv = vd - (w * vd).sum(1, keepdim=True) / sw
-        dy = yd - (w * yd).sum(1, keepdim=True) / sw
-        c_vv = (dv * w).transpose(1, 2) @ dv
-        ridge = 1e-9 * c_vv.diagonal(dim1=-2, dim2=-1).mean(-1).clamp_min(1e-300)[:, None, None]
-        coef = torch.linalg.solve(c_vv + ridge * torch.eye(v.shape[-1], dtype=torch.float64, device=v.device),
-                                  (dv * w).transpose(1, 2) @ dy)                  # (K, d, m)
-        res = (dy - dv @ coef).abs()
+        fit = linear_fit(v, y_sim, self.inside.to(v.device))
+        res = (y_sim.double() - fit).abs()
         inside = self.inside.to(v.device)
         scale = MAD_TO_STD * torch.where(inside[..., None], res, torch.nan).nanmedian(1).values
         inside = inside & (res <= self.threshold * scale.clamp_min(1e-12)[:, None]).all(-1)
@@ -88,6 +80,21 @@ class ReadingGate:
     def weights(self) -> torch.Tensor:
         """The pairs' weights in the gain's moments (K, N): 1 inside the gate, 0 outside."""
         return self.inside.double()
+
+
+def linear_fit(v: torch.Tensor, y_sim: torch.Tensor, inside: torch.Tensor) -> torch.Tensor:
+    """The least-squares fit of the readings y_sim (K, N, m) on the states' coordinates v (K, N, d) over the
+    pairs ``inside`` (K, N), evaluated at every pair's state (K, N, m)."""
+    w = inside.double().unsqueeze(-1)
+    vd, yd = v.double(), y_sim.double()
+    sw = w.sum(1, keepdim=True)
+    dv = vd - (w * vd).sum(1, keepdim=True) / sw
+    ybar = (w * yd).sum(1, keepdim=True) / sw
+    c_vv = (dv * w).transpose(1, 2) @ dv
+    ridge = 1e-9 * c_vv.diagonal(dim1=-2, dim2=-1).mean(-1).clamp_min(1e-300)[:, None, None]
+    coef = torch.linalg.solve(c_vv + ridge * torch.eye(v.shape[-1], dtype=torch.float64, device=v.device),
+                              (dv * w).transpose(1, 2) @ (yd - ybar))            # (K, d, m)
+    return ybar + dv @ coef
 
 
 def _enough(inside: torch.Tensor, m: int) -> torch.Tensor:
